@@ -1,0 +1,5 @@
+import sys
+
+from satsfm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,94 @@
+"""The ``satsfm`` command line. Errors the user caused print one line and exit with code 2."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from satsfm import __version__
+from satsfm.errors import SatsfmError
+
+log = logging.getLogger("satsfm")
+
+
+def _cmd_score(args: argparse.Namespace) -> int:
+    from satsfm.evaluation.cvgl import score_site
+    from satsfm.io.jsonfile import write_json
+
+    score = score_site(args.site_dir, args.pred_dir, heading_convention=args.heading_convention)
+    print(f"site {score.site}: {score.n_scored}/{score.n_reference} images scored, {len(score.missing)} missing")
+    if score.missing:
+        print(f"  missing: {', '.join(score.missing[:5])}{' ...' if len(score.missing) > 5 else ''}")
+    if score.n_scored:
+        print(
+            f"  horizontal error: P90 {score.p90_error_m:.2f} m, median {score.median_error_m:.2f} m, "
+            f"within 5 m {100 * score.fraction_within_5m:.1f}% of {score.n_reference}"
+        )
+    if score.n_heading_scored:
+        print(
+            f"  heading error:    P90 {score.p90_heading_error_deg:.2f} deg, "
+            f"median {score.median_heading_error_deg:.2f} deg ({score.n_heading_scored} images)"
+        )
+    if args.json:
+        print(f"  written: {write_json(args.json, score.to_dict())}")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from satsfm.io.site import load_site, summarize_site
+
+    summary = summarize_site(load_site(args.site_dir))
+    print(f"site {summary.name}: {summary.n_images} images, {summary.n_references} with reference metadata")
+    for r in summary.rasters:
+        print(
+            f"  raster {r.name}: {r.width}x{r.height} px, {r.bands} band(s) {r.dtype}, {r.crs}, "
+            f"GSD {r.gsd_m[0]:.3f} x {r.gsd_m[1]:.3f} m, "
+            f"centre ({r.center_lat_lon[0]:.6f}, {r.center_lat_lon[1]:.6f}), "
+            f"{r.n_references_inside}/{summary.n_references} reference cameras inside"
+        )
+    if not summary.rasters:
+        print("  no satellite raster")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="satsfm", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"satsfm {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("score", help="score WRIVA-CVGL predictions against a site's reference metadata")
+    p.add_argument("site_dir", type=Path, help="site folder with reference/*.json")
+    p.add_argument("pred_dir", type=Path, help="folder of <stem>.json predictions (or a submission root with <site>/)")
+    p.add_argument("--json", type=Path, help="also write the scores, per image, to this JSON file")
+    p.add_argument(
+        "--heading-convention",
+        choices=("true", "scorer"),
+        default="true",
+        help="headings are true azimuths (default) or include the UTM meridian convergence as the organisers' scorer",
+    )
+    p.set_defaults(func=_cmd_score)
+
+    p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
+    p.add_argument("site_dir", type=Path)
+    p.set_defaults(func=_cmd_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return args.func(args)
+    except SatsfmError as exc:
+        print(f"satsfm: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

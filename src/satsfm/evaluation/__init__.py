@@ -1,0 +1,1 @@
+"""Evaluation against reference metadata: the WRIVA-CVGL challenge metric and the paper's tables."""

@@ -1,0 +1,17 @@
+"""Angle helpers. Headings are degrees clockwise from north, wrapped to [-180, 180)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+
+def wrap_deg(angle_deg: ArrayLike) -> np.ndarray | float:
+    """Wrap angles in degrees to [-180, 180)."""
+    wrapped = np.mod(np.asarray(angle_deg, dtype=float) + 180.0, 360.0) - 180.0
+    return float(wrapped) if wrapped.ndim == 0 else wrapped
+
+
+def angle_diff_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> np.ndarray | float:
+    """Signed smallest difference ``a - b`` in degrees, in [-180, 180)."""
+    return wrap_deg(np.asarray(a_deg, dtype=float) - np.asarray(b_deg, dtype=float))

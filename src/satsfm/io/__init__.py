@@ -1,0 +1,1 @@
+"""Reading and writing: WRIVA site folders, WRIVA metadata JSON, WRIVA-CVGL predictions."""

@@ -1,0 +1,50 @@
+"""JSON files with one-line errors for unreadable or malformed input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from satsfm.errors import SatsfmError
+
+
+def read_json_object(path: str | Path) -> dict[str, Any]:
+    """Read a JSON file whose top level is an object; raise :class:`SatsfmError` otherwise."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SatsfmError(f"file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SatsfmError(f"cannot read {path}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise SatsfmError(f"malformed JSON in {path}: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    if not isinstance(data, dict):
+        raise SatsfmError(f"malformed JSON in {path}: expected an object at the top level, got {type(data).__name__}")
+    return data
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON (floats at full precision), creating parent folders."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return path
+
+
+def json_number(value: Any, where: str) -> float | None:
+    """A JSON value as a finite float (``None`` stays ``None``); ``where`` names it in the error."""
+    if value is None:
+        return None
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        value = float(value)
+    except (TypeError, ValueError):
+        raise SatsfmError(f"{where}: expected a number, got {value!r}") from None
+    if not np.isfinite(value):
+        raise SatsfmError(f"{where}: expected a finite number, got {value!r}")
+    return value

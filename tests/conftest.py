@@ -1,0 +1,76 @@
+"""Shared fixtures: small GeoTIFFs and site folders written with the real libraries."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def write_geotiff(
+    path: Path,
+    data: np.ndarray,
+    *,
+    crs: str | None,
+    origin_xy: tuple[float, float],
+    pixel_size: float,
+    colorinterp: tuple[str, ...] | None = None,
+) -> Path:
+    """Write ``data`` ``(bands, H, W)`` as a north-up GeoTIFF with its top-left corner at ``origin_xy``."""
+    import rasterio
+    from rasterio.enums import ColorInterp
+    from rasterio.errors import NotGeoreferencedWarning
+    from rasterio.transform import from_origin
+
+    bands, height, width = data.shape
+    profile = {"driver": "GTiff", "width": width, "height": height, "count": bands, "dtype": data.dtype}
+    if crs is not None:
+        profile["crs"] = crs
+        profile["transform"] = from_origin(origin_xy[0], origin_xy[1], pixel_size, pixel_size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)  # rasters without CRS are written on purpose
+        with rasterio.open(path, "w", **profile) as ds:
+            ds.write(data)
+            if colorinterp is not None:
+                ds.colorinterp = [ColorInterp[c] for c in colorinterp]
+    return path
+
+
+@pytest.fixture
+def geotiff_factory(tmp_path: Path) -> Callable[..., Path]:
+    counter = iter(range(10**6))
+
+    def make(data: np.ndarray, **kwargs) -> Path:
+        return write_geotiff(tmp_path / "rasters" / f"r{next(counter)}.tif", data, **kwargs)
+
+    return make
+
+
+def write_site(
+    root: Path,
+    references: dict[str, dict],
+    *,
+    image_dir: str = "ground",
+    reference_beside_image: bool = False,
+    image_suffix: str = ".png",
+) -> Path:
+    """A site folder with one tiny real image per stem and the given reference JSON objects."""
+    import json
+
+    import cv2
+
+    (root / image_dir).mkdir(parents=True, exist_ok=True)
+    for stem, meta in references.items():
+        image_path = root / image_dir / f"{stem}{image_suffix}"
+        cv2.imwrite(str(image_path), np.full((6, 8, 3), 128, np.uint8))
+        if meta is not None:
+            ref_path = (
+                image_path.with_suffix(".json") if reference_beside_image else root / "reference" / f"{stem}.json"
+            )
+            ref_path.parent.mkdir(parents=True, exist_ok=True)
+            ref_path.write_text(json.dumps(meta))
+    return root
