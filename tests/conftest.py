@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from satsfm.geo import raster
+
 
 def write_geotiff(
     path: Path,
@@ -19,24 +21,23 @@ def write_geotiff(
     pixel_size: float,
     colorinterp: tuple[str, ...] | None = None,
 ) -> Path:
-    """Write ``data`` ``(bands, H, W)`` as a north-up GeoTIFF with its top-left corner at ``origin_xy``."""
+    """Write ``data`` ``(bands, H, W)`` as a north-up GeoTIFF with its top-left corner at ``origin_xy``.
+
+    ``crs=None`` writes a raster without any georeferencing (a broken input), which the library's
+    writer refuses to do.
+    """
+    if crs is not None:
+        return raster.write_geotiff(path, np.moveaxis(data, 0, -1), crs=crs, top_left_xy=origin_xy,
+                                    pixel_size=pixel_size, colorinterp=colorinterp)  # fmt: skip
     import rasterio
-    from rasterio.enums import ColorInterp
     from rasterio.errors import NotGeoreferencedWarning
-    from rasterio.transform import from_origin
 
     bands, height, width = data.shape
-    profile = {"driver": "GTiff", "width": width, "height": height, "count": bands, "dtype": data.dtype}
-    if crs is not None:
-        profile["crs"] = crs
-        profile["transform"] = from_origin(origin_xy[0], origin_xy[1], pixel_size, pixel_size)
     path.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)  # rasters without CRS are written on purpose
-        with rasterio.open(path, "w", **profile) as ds:
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=bands, dtype=data.dtype) as ds:
             ds.write(data)
-            if colorinterp is not None:
-                ds.colorinterp = [ColorInterp[c] for c in colorinterp]
     return path
 
 

@@ -195,3 +195,39 @@ class GeoRaster:
         low, high = self._stretch
         rgb = (raw - low) / (high - low) * 255.0
         return np.clip(np.nan_to_num(rgb, nan=0.0), 0.0, 255.0).round().astype(np.uint8)
+
+
+def write_geotiff(
+    path: str | Path,
+    pixels: np.ndarray,
+    *,
+    crs: str | pyproj.CRS,
+    top_left_xy: tuple[float, float],
+    pixel_size: float,
+    colorinterp: tuple[str, ...] | None = None,
+) -> Path:
+    """Write ``pixels`` ``(H, W, bands)`` (or ``(H, W)``) as a north-up, deflate-compressed GeoTIFF.
+
+    ``top_left_xy`` is the CRS position of the top-left corner of the top-left pixel; ``pixel_size`` is
+    in CRS units. ``colorinterp`` names each band (rasterio ``ColorInterp`` names); 3-band rasters
+    default to red, green, blue.
+    """
+    import rasterio
+    from rasterio.enums import ColorInterp
+    from rasterio.transform import from_origin
+
+    data = pixels[..., None] if pixels.ndim == 2 else pixels
+    height, width, bands = data.shape
+    if colorinterp is None and bands == 3:
+        colorinterp = ("red", "green", "blue")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    crs_wkt = pyproj.CRS.from_user_input(crs).to_wkt()
+    transform = from_origin(top_left_xy[0], top_left_xy[1], pixel_size, pixel_size)
+    profile = {"driver": "GTiff", "width": width, "height": height, "count": bands, "dtype": data.dtype,
+               "crs": crs_wkt, "transform": transform, "compress": "deflate"}  # fmt: skip
+    with rasterio.open(path, "w", **profile) as ds:
+        ds.write(np.moveaxis(data, -1, 0))
+        if colorinterp is not None:
+            ds.colorinterp = [ColorInterp[c] for c in colorinterp]
+    return path

@@ -1,0 +1,1 @@
+"""Cross-view localization of ground images against satellite rasters."""

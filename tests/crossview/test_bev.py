@@ -1,0 +1,63 @@
+"""The ground-image BEV and the overhead crop agree on a textured plane seen by a known camera."""
+
+import cv2
+import numpy as np
+import pytest
+
+from satsfm.crossview.bev import BevGrid, ground_to_bev, masked_ncc, overhead_to_bev
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+
+GSD_M = 0.1
+HALF_EXTENT_M = 40.0
+
+
+def _overhead(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random smooth texture over [-40, 40]^2 m at 0.1 m and its metric-to-pixel affine."""
+    rng = np.random.default_rng(seed)
+    n = int(2 * HALF_EXTENT_M / GSD_M)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (n, n)).astype(np.float32), (0, 0), 4.0)
+    px_from_xy = np.array([[1 / GSD_M, 0, HALF_EXTENT_M / GSD_M - 0.5], [0, -1 / GSD_M, HALF_EXTENT_M / GSD_M - 0.5]])
+    return texture, px_from_xy
+
+
+def _ground_image(texture, px_from_xy, center_xy, heading_deg, pitch_deg, roll_deg, height_m, K, size):
+    """Ray-cast a pinhole camera onto the textured plane z = 0 (sky pixels are 0)."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    rays = rays_cam @ cam_from_enu_from_heading_pitch_roll(heading_deg, pitch_deg, roll_deg)
+    with np.errstate(divide="ignore"):
+        t = np.where(rays[..., 2] < -1e-6, -height_m / rays[..., 2], np.inf)
+    x = center_xy[0] + t * rays[..., 0]
+    y = center_xy[1] + t * rays[..., 1]
+    col = px_from_xy[0, 0] * x + px_from_xy[0, 2]
+    row = px_from_xy[1, 1] * y + px_from_xy[1, 2]
+    hit = np.isfinite(t)
+    col, row = np.where(hit, col, -10).astype(np.float32), np.where(hit, row, -10).astype(np.float32)
+    return cv2.remap(texture, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+@pytest.mark.parametrize(("heading_deg", "pitch_deg", "roll_deg"), [(0.0, -10.0, 0.0), (127.0, -6.0, 1.5)])
+def test_bev_matches_overhead_at_the_true_pose_only(heading_deg, pitch_deg, roll_deg):
+    texture, px_from_xy = _overhead(seed=1)
+    K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
+    center = (3.0, -2.0)
+    image = _ground_image(texture, px_from_xy, center, heading_deg, pitch_deg, roll_deg, 1.6, K, (640, 480))
+    grid = BevGrid(half_width_m=8.0, near_m=4.0, far_m=20.0, resolution_m=0.25)
+    bev, mask = ground_to_bev(image, K, pitch_deg, roll_deg, 1.6, grid)
+    assert mask.mean() > 0.5
+    true = masked_ncc(bev, overhead_to_bev(texture, px_from_xy, center, heading_deg, grid), mask)
+    moved = masked_ncc(bev, overhead_to_bev(texture, px_from_xy, (center[0] + 2.0, center[1]), heading_deg, grid), mask)
+    turned = masked_ncc(bev, overhead_to_bev(texture, px_from_xy, center, heading_deg + 20.0, grid), mask)
+    assert true > 0.99
+    assert moved < 0.5 and turned < 0.5
+
+
+def test_masked_ncc_is_one_for_affine_copies_and_nan_when_flat():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(20, 30))
+    mask = np.ones_like(a, dtype=bool)
+    assert masked_ncc(a, 3 * a + 7, mask) == pytest.approx(1.0)
+    assert masked_ncc(a, -a, mask) == pytest.approx(-1.0)
+    assert np.isnan(masked_ncc(a, np.zeros_like(a), mask))
+    assert np.isnan(masked_ncc(a, a, np.zeros_like(mask)))
