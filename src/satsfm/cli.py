@@ -54,11 +54,41 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from satsfm.synthetic.config import SynthConfig
+    from satsfm.synthetic.generate import synthesize_site
+    from satsfm.synthetic.ortho import OrthoLook
+
+    conf = SynthConfig(
+        scenario=args.scenario,
+        seed=args.seed,
+        n_images=args.images,
+        degraded_step=args.step,
+        loop_fraction=args.loop_fraction,
+        width=args.width,
+        height=args.height,
+        hfov_deg=args.hfov,
+        half_extent_m=args.half_extent,
+        gsd_m=args.gsd,
+        ortho=OrthoLook(lean_deg=args.ortho_lean),
+    )
+    out = synthesize_site(conf, args.out, overwrite=args.overwrite)
+    print(f"synthetic {conf.scenario} site written to {out}")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors, like every other satsfm error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="satsfm", description=__doc__)
+    parser = _Parser(prog="satsfm", description=__doc__)
     parser.add_argument("--version", action="version", version=f"satsfm {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("score", help="score WRIVA-CVGL predictions against a site's reference metadata")
     p.add_argument("site_dir", type=Path, help="site folder with reference/*.json")
@@ -71,6 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="headings are true azimuths (default) or include the UTM meridian convergence as the organisers' scorer",
     )
     p.set_defaults(func=_cmd_score)
+
+    p = sub.add_parser("synth", help="write a synthetic site (WRIVA layout, exact ground truth)")
+    p.add_argument("scenario", help="campus | two-zones | degraded | sparse | large")
+    p.add_argument("--out", type=Path, required=True, help="site folder to write")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--images", type=int, help="number of ground images (default: the scenario's)")
+    p.add_argument("--step", type=int, default=0, help="degraded scenario severity 0..4 (default 0)")
+    p.add_argument("--loop-fraction", type=float, default=1.0, help="fraction of each walking loop covered")
+    p.add_argument("--width", type=int, default=640, help="image width, px")
+    p.add_argument("--height", type=int, default=480, help="image height, px")
+    p.add_argument("--hfov", type=float, default=70.0, help="horizontal field of view, deg")
+    p.add_argument("--half-extent", type=float, default=150.0, help="site half size, m (ortho covers twice this)")
+    p.add_argument("--gsd", type=float, default=0.5, help="ortho ground sample distance, m")
+    p.add_argument("--ortho-lean", type=float, default=0.0, help="off-nadir lean of the ortho, deg")
+    p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
+    p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

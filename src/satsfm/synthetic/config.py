@@ -1,0 +1,111 @@
+"""Configuration of the synthetic site generator, with one preset per scenario."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from satsfm.errors import SatsfmError
+from satsfm.synthetic.ortho import OrthoLook
+from satsfm.synthetic.scene import BLOCK_PITCH_M, Sun
+
+SCENARIOS = ("campus", "two-zones", "degraded", "sparse", "large")
+DEFAULT_IMAGES = {"campus": 60, "two-zones": 60, "degraded": 60, "sparse": 25, "large": 320}
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What to synthesize. Lengths in metres, angles in degrees, headings clockwise from grid north."""
+
+    scenario: str = "campus"
+    """campus | two-zones | degraded | sparse | large (see ``satsfm.synthetic.layouts``)."""
+    seed: int = 0
+    """Seed of every random choice: same seed, byte-identical site."""
+    n_images: int | None = None
+    """Number of ground images; None takes the scenario's default (DEFAULT_IMAGES)."""
+    degraded_step: int = 0
+    """0..4, the `degraded` scenario's severity: fraction of degraded images 0, 15, 30, 45, 60%."""
+    loop_fraction: float = 1.0
+    """Fraction of each loop the cameras walk, from its start (the west end of the south side)."""
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 70.0
+    camera_height_m: float = 1.6
+    view_angle_deg: float = 45.0
+    """Cameras look this far from the walking direction towards the block they walk around."""
+    pitch_deg: float = -6.0
+    heading_jitter_deg: float = 4.0
+    pitch_jitter_deg: float = 2.0
+    roll_jitter_deg: float = 1.5
+    lateral_jitter_m: float = 0.3
+    half_extent_m: float = 150.0
+    """The site (and its ortho) covers [-half_extent, half_extent]^2 metres about the centre."""
+    gsd_m: float = 0.5
+    """Ortho ground sample distance."""
+    ground_texel_m: float = 0.1
+    facade_texel_m: float = 0.04
+    center_lat_deg: float = 39.1624
+    center_lon_deg: float = -76.8924
+    ground_alt_m: float = 20.0
+    """Ellipsoidal height of the (flat) ground."""
+    jpeg_quality: int = 92
+    sensor_noise_sigma: float = 2.0
+    ortho: OrthoLook = field(default_factory=OrthoLook)
+    ortho_date: str = "2025-01-23"
+    capture_date: str = "2025-03-14"
+
+    @property
+    def images(self) -> int:
+        return self.n_images if self.n_images is not None else DEFAULT_IMAGES[self.scenario]
+
+    def validated(self) -> SynthConfig:
+        """Self, after checking every field; raises :class:`SatsfmError` with a one-line reason."""
+        if self.scenario not in SCENARIOS:
+            raise SatsfmError(f"unknown scenario {self.scenario!r} (expected one of {', '.join(SCENARIOS)})")
+        checks = [
+            (self.images >= 2, f"need at least 2 images, got {self.images}"),
+            (self.images <= 5000, f"at most 5000 images, got {self.images}"),
+            (0.05 <= self.loop_fraction <= 1.0, f"loop fraction {self.loop_fraction} is outside 0.05..1"),
+            (0 <= self.degraded_step <= 4, f"degraded step must be 0..4, got {self.degraded_step}"),
+            (
+                16 <= self.width <= 8192 and 16 <= self.height <= 8192,
+                f"image size {self.width}x{self.height} px is outside 16..8192",
+            ),  # fmt: skip
+            (10.0 <= self.hfov_deg <= 150.0, f"hfov {self.hfov_deg} deg is outside 10..150"),
+            (0.3 <= self.camera_height_m <= 10.0, f"camera height {self.camera_height_m} m is outside 0.3..10"),
+            (0.05 <= self.gsd_m <= 5.0, f"ortho GSD {self.gsd_m} m is outside 0.05..5"),
+            (0.02 <= self.ground_texel_m <= 0.5, f"ground texel {self.ground_texel_m} m is outside 0.02..0.5"),
+            (0.01 <= self.facade_texel_m <= 0.2, f"facade texel {self.facade_texel_m} m is outside 0.01..0.2"),
+            (-80.0 <= self.center_lat_deg <= 84.0, f"site latitude {self.center_lat_deg} is outside UTM's -80..84"),
+            (1 <= self.jpeg_quality <= 100, f"JPEG quality {self.jpeg_quality} is outside 1..100"),
+            (0.0 <= self.ortho.lean_deg < 60.0, f"ortho lean {self.ortho.lean_deg} deg is outside 0..60"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise SatsfmError(message)
+        need = {"two-zones": 2.5 * BLOCK_PITCH_M, "large": 1.5 * BLOCK_PITCH_M}.get(self.scenario, 0.5 * BLOCK_PITCH_M)
+        if self.half_extent_m < need + 4.0:
+            raise SatsfmError(
+                f"scenario {self.scenario} needs a half extent of at least {need + 4.0:.0f} m, got {self.half_extent_m}"
+            )
+        if self.half_extent_m > 1000.0:
+            raise SatsfmError(f"half extent {self.half_extent_m} m is over 1000")
+        return self
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "ortho"}
+        out["ortho"] = {f.name: getattr(self.ortho, f.name) for f in fields(self.ortho) if f.name != "sun"}
+        out["ortho"]["sun"] = {"azimuth_deg": self.ortho.sun.azimuth_deg, "elevation_deg": self.ortho.sun.elevation_deg}
+        out["ortho"]["rgb_gains"] = list(self.ortho.rgb_gains)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> SynthConfig:
+        """The inverse of :meth:`to_dict` (reads the ``config`` record of a site.json)."""
+        look = dict(data.get("ortho", {}))
+        sun = look.pop("sun", None)
+        if sun is not None:
+            look["sun"] = Sun(**sun)
+        if "rgb_gains" in look:
+            look["rgb_gains"] = tuple(look["rgb_gains"])
+        names = {f.name for f in fields(cls)} - {"ortho"}
+        return cls(**{k: v for k, v in data.items() if k in names}, ortho=OrthoLook(**look))
