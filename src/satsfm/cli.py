@@ -77,6 +77,26 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sfm(args: argparse.Namespace) -> int:
+    from satsfm import sfm
+    from satsfm.sfm.pipeline import read_priors
+
+    conf = sfm.SfmConfig(
+        num_neighbors=args.neighbors,
+        num_threads=args.threads,
+        intrinsics=args.intrinsics,
+        max_image_size=args.max_image_size,
+        doppelganger=args.doppelganger,
+        seed=args.seed,
+    )
+    priors = read_priors(args.priors) if args.priors else None
+    result = sfm.run(args.site_dir, args.out, conf, priors=priors)
+    sizes = ", ".join(str(len(s.images)) for s in result.submodels) or "none"
+    print(f"{result.summary['num_registered']}/{result.summary['num_images']} images registered in "
+          f"{len(result.submodels)} submodel(s) ({sizes}); results in {result.out_dir}")  # fmt: skip
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors, like every other satsfm error."""
 
@@ -117,6 +137,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ortho-lean", type=float, default=0.0, help="off-nadir lean of the ortho, deg")
     p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
     p.set_defaults(func=_cmd_synth)
+
+    p = sub.add_parser("sfm", help="SfM submodels of a site's ground images (pycolmap), into OUT/sfm/")
+    p.add_argument("site_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/sfm/; reruns resume)")
+    p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg, confidence}}: spatial "
+                   "pairs and geo pruning")  # fmt: skip
+    p.add_argument("--neighbors", type=int, default=40, help="retrieval pairs per image (default 40)")
+    p.add_argument("--threads", type=int, default=2, help="COLMAP threads (default 2)")
+    p.add_argument(
+        "--intrinsics",
+        choices=["auto", "reference", "estimate"],
+        default="auto",
+        help="cameras from reference/ JSON when present (auto), required (reference), or estimated",
+    )
+    p.add_argument("--max-image-size", type=int, default=1600, help="longest side for SIFT, px (default 1600)")
+    p.add_argument("--doppelganger", choices=["geo", "none"], default="geo", help="doppelganger pruning")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_sfm)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

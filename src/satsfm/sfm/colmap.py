@@ -1,0 +1,197 @@
+"""The COLMAP steps through pycolmap: cameras, SIFT extraction, matching a pair list, verified pairs,
+incremental mapping. COLMAP's own log goes to a file; the caller shows progress."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from satsfm.io.wriva import WrivaIntrinsics
+from satsfm.sfm.config import SfmConfig
+from satsfm.sfm.pairs import Pair, ordered
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def colmap_log_to(log_dir: Path) -> Iterator[None]:
+    """Send glog (COLMAP's log) to files ``log_dir/colmap.log.<time>.<pid>`` instead of the terminal."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    glog = pycolmap.logging
+    before = glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold, glog.log_dir
+    glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold = False, False, 3  # FATAL only on the terminal
+    glog.log_dir = str(log_dir)
+    glog.set_log_destination(glog.INFO, str(log_dir / "colmap.log."))
+    try:
+        yield
+    finally:
+        glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold, glog.log_dir = before
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A COLMAP camera model and its parameters (COLMAP pixel convention: centres at +0.5)."""
+
+    model: str
+    params: tuple[float, ...]
+
+    @classmethod
+    def from_wriva(cls, k: WrivaIntrinsics) -> CameraSpec:
+        cx, cy = k.cx + 0.5, k.cy + 0.5  # OpenCV -> COLMAP pixel centres (docs/conventions.md)
+        if k.k1 == k.k2 == k.k3 == k.p1 == k.p2 == 0.0:
+            return cls("PINHOLE", (k.fx, k.fy, cx, cy))
+        if k.k3 == 0.0:
+            return cls("OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2))
+        return cls("FULL_OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2, k.k3, 0.0, 0.0, 0.0))
+
+
+def _extraction_options(conf: SfmConfig) -> pycolmap.FeatureExtractionOptions:
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = conf.num_threads
+    ext.max_image_size = conf.max_image_size
+    ext.sift.max_num_features = conf.max_num_features
+    return ext
+
+
+def extract_features(
+    database: Path,
+    image_dir: Path,
+    names: Sequence[str],
+    cameras: Mapping[str, CameraSpec],
+    conf: SfmConfig,
+    progress: Callable[[int], None] = lambda n: None,
+) -> None:
+    """SIFT for ``names``: one camera per distinct known spec; images without a spec share a camera per
+    image size and EXIF camera (COLMAP's AUTO mode) with estimated focal length."""
+    groups: dict[CameraSpec | None, list[str]] = {}
+    for name in names:
+        groups.setdefault(cameras.get(name), []).append(name)
+    for spec, group in groups.items():
+        reader = pycolmap.ImageReaderOptions()
+        if spec is None:
+            reader.camera_model = "SIMPLE_RADIAL"
+            mode = pycolmap.CameraMode.AUTO
+        else:
+            reader.camera_model = spec.model
+            reader.camera_params = ",".join(f"{p:.10g}" for p in spec.params)
+            mode = pycolmap.CameraMode.SINGLE
+        pycolmap.extract_features(database, image_dir, image_names=group, camera_mode=mode, reader_options=reader,
+                                  extraction_options=_extraction_options(conf), device=pycolmap.Device.cpu)  # fmt: skip
+        progress(len(group))
+
+
+def match_pairs(database: Path, pairs_path: Path, conf: SfmConfig) -> None:
+    """Match and verify the listed pairs (strict verification, capped RANSAC)."""
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = conf.num_threads
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.min_num_inliers = conf.min_num_inliers
+    verification.min_inlier_ratio = conf.min_inlier_ratio
+    verification.ransac.max_num_trials = conf.ransac_max_trials
+    verification.ransac.random_seed = conf.seed
+    verification.compute_relative_pose = True  # the relative yaw, checked against heading priors
+    pairing = pycolmap.ImportedPairingOptions()
+    pairing.match_list_path = str(pairs_path)
+    pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=pairing,
+                               verification_options=verification, device=pycolmap.Device.cpu)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class VerifiedPair:
+    """A verified image pair: its inlier matches (keypoint indices) and two-view geometry."""
+
+    names: Pair
+    inlier_matches: np.ndarray  # (M, 2) keypoint indices into names[0], names[1]
+    config: str
+    relative_yaw_deg: float | None
+    """Heading of names[1] minus heading of names[0] from the relative rotation, for upright cameras
+    (camera y down): ``atan2(-R[0, 2], R[2, 2])`` of ``cam1_from_cam0``; None when not estimated."""
+
+
+def relative_yaw_deg(cam1_from_cam0: np.ndarray) -> float:
+    """Heading change from camera 0 to camera 1 (clockwise positive) of two roughly upright cameras."""
+    return float(np.degrees(np.arctan2(-cam1_from_cam0[0, 2], cam1_from_cam0[2, 2])))
+
+
+def image_names_by_id(db: pycolmap.Database) -> dict[int, str]:
+    return {im.image_id: im.name for im in db.read_all_images()}
+
+
+def read_verified_pairs(database: Path, min_num_inliers: int) -> list[VerifiedPair]:
+    """Pairs whose verified geometry has at least ``min_num_inliers`` inliers, names ordered."""
+    db = pycolmap.Database.open(database)
+    try:
+        names = image_names_by_id(db)
+        pair_ids, geometries = db.read_two_view_geometries()
+        out = []
+        for pair_id, tvg in zip(pair_ids, geometries, strict=True):
+            matches = np.asarray(tvg.inlier_matches, dtype=np.int64).reshape(-1, 2)
+            if len(matches) < min_num_inliers:
+                continue
+            id1, id2 = pycolmap.pair_id_to_image_pair(pair_id)
+            a, b = names[id1], names[id2]
+            pose = tvg.cam2_from_cam1
+            yaw = relative_yaw_deg(pose.rotation.matrix()) if pose is not None else None
+            if ordered(a, b) != (a, b):
+                a, b, matches = b, a, matches[:, ::-1]
+                yaw = -yaw if yaw is not None else None
+            config = pycolmap.TwoViewGeometryConfiguration(tvg.config).name
+            out.append(VerifiedPair((a, b), matches, config, yaw))
+        return sorted(out, key=lambda p: p.names)
+    finally:
+        db.close()
+
+
+def remove_pairs(database: Path, pairs: Sequence[Pair]) -> None:
+    """Delete the verified geometry (and so the mapper's edge) of ``pairs``; raw matches stay."""
+    if not pairs:
+        return
+    db = pycolmap.Database.open(database)
+    try:
+        ids = {name: i for i, name in image_names_by_id(db).items()}
+        for a, b in pairs:
+            db.delete_two_view_geometry(ids[a], ids[b])
+    finally:
+        db.close()
+
+
+def read_keypoints(database: Path) -> dict[str, np.ndarray]:
+    """Keypoint positions ``(N, 2)`` (COLMAP pixels) per image name."""
+    db = pycolmap.Database.open(database)
+    try:
+        return {im.name: np.asarray(db.read_keypoints(im.image_id))[:, :2] for im in db.read_all_images()}
+    finally:
+        db.close()
+
+
+def read_descriptors(database: Path) -> dict[str, np.ndarray]:
+    """SIFT descriptors ``(N, 128)`` float32 per image name."""
+    db = pycolmap.Database.open(database)
+    try:
+        return {im.name: np.asarray(db.read_descriptors(im.image_id).to_float().data, dtype=np.float32)
+                for im in db.read_all_images()}  # fmt: skip
+    finally:
+        db.close()
+
+
+def incremental_mapping(
+    database: Path, image_dir: Path, out_dir: Path, conf: SfmConfig, next_image: Callable[[], None] = lambda: None
+) -> dict[int, pycolmap.Reconstruction]:
+    """All disjoint models (incremental mapper), with initialisation relaxed for forward-walking sequences."""
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = conf.num_threads
+    options.random_seed = conf.seed
+    options.multiple_models = True
+    options.min_model_size = conf.min_model_size
+    options.max_model_overlap = 1  # nearly disjoint submodels (COLMAP requires > 0)
+    options.mapper.init_min_num_inliers = conf.init_min_num_inliers
+    options.mapper.init_min_tri_angle = conf.init_min_tri_angle_deg
+    options.mapper.init_max_forward_motion = conf.init_max_forward_motion
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return pycolmap.incremental_mapping(database, image_dir, out_dir, options=options, next_image_callback=next_image)

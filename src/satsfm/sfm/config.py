@@ -1,0 +1,78 @@
+"""Settings of the SfM stage, with the measured reasons for their defaults."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from satsfm.errors import SatsfmError
+
+INTRINSICS_SOURCES = ("auto", "reference", "estimate")
+DOPPELGANGER_METHODS = ("none", "geo")
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """What the SfM stage does. Counts are per image unless said otherwise."""
+
+    num_neighbors: int = 40
+    """Retrieval pairs: each image is paired with its N most similar images (the paper's N = 40)."""
+    vlad_clusters: int = 64
+    """Visual words of the VLAD global descriptor, learned on the collection's own SIFT."""
+    prior_neighbors: int = 10
+    """With position priors: each image is also paired with its nearest cameras ..."""
+    prior_max_distance_m: float = 40.0
+    """... no farther than this ..."""
+    prior_max_heading_diff_deg: float = 90.0
+    """... whose heading differs by at most this."""
+    retrieval_with_priors: int = 5
+    """With position priors, retrieval still adds this many pairs per image (catches wrong priors)."""
+    geo_prune_distance_m: float = 80.0
+    """With confident position priors, pairs farther apart than this cannot see the same thing."""
+    geo_prune_max_yaw_diff_deg: float = 45.0
+    """With confident heading priors, a verified relative yaw this far from the priors' is a doppelganger."""
+    geo_prune_min_confidence: float = 0.5
+    intrinsics: str = "auto"
+    """auto: from reference/ JSON when present, else estimated; reference: required; estimate: ignore JSON."""
+    max_image_size: int = 1600
+    max_num_features: int = 8192
+    num_threads: int = 2
+    min_num_inliers: int = 30
+    """Verification: COLMAP's default 15 lets random pairs through (sfm_notes.md)."""
+    min_inlier_ratio: float = 0.6
+    ransac_max_trials: int = 1000
+    """Verification dominates matching; 1000 trials gives the same inliers 3x faster."""
+    doppelganger: str = "geo"
+    """Doppelganger pruning: geo (cut edges between images that confident priors put far apart; a no-op
+    without priors) | none. See ``satsfm.sfm.doppelganger``."""
+    min_model_size: int = 3
+    init_min_num_inliers: int = 50
+    init_min_tri_angle_deg: float = 4.0
+    init_max_forward_motion: float = 0.99
+    """COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences."""
+    seed: int = 0
+
+    def validated(self) -> SfmConfig:
+        if self.intrinsics not in INTRINSICS_SOURCES:
+            raise SatsfmError(f"sfm intrinsics must be one of {', '.join(INTRINSICS_SOURCES)}, not {self.intrinsics!r}")
+        if self.doppelganger not in DOPPELGANGER_METHODS:
+            raise SatsfmError(
+                f"sfm doppelganger method must be one of {', '.join(DOPPELGANGER_METHODS)}, not {self.doppelganger!r}"
+            )
+        for name in ("num_neighbors", "vlad_clusters", "max_image_size", "max_num_features", "num_threads",
+                     "min_num_inliers", "ransac_max_trials", "min_model_size"):  # fmt: skip
+            if getattr(self, name) < 1:
+                raise SatsfmError(f"sfm {name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.min_inlier_ratio <= 1.0:
+            raise SatsfmError(f"sfm min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> SfmConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise SatsfmError(f"unknown sfm settings: {', '.join(unknown)}")
+        return cls(**data)

@@ -1,0 +1,281 @@
+"""``satsfm sfm``: a site's ground images -> M >= 1 COLMAP submodels under ``OUT/sfm/<id>/``.
+
+Steps, each resumable (a rerun with the same settings skips finished steps; changed settings redo the
+step and everything after it):
+
+1. ``features``: SIFT per image through pycolmap, cameras from known intrinsics or estimated;
+2. ``pairs``: VLAD retrieval top-N (exhaustive for small collections), plus spatial pairs from priors;
+3. ``matches``: matching and strict geometric verification of the listed pairs;
+4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given);
+5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``.
+
+Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``logs/colmap.log.*``,
+``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing size), ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from satsfm.errors import SatsfmError
+from satsfm.io.jsonfile import read_json_object, write_json
+from satsfm.io.site import Site, load_site
+from satsfm.io.wriva import read_metadata
+from satsfm.sfm import colmap
+from satsfm.sfm.config import SfmConfig
+from satsfm.sfm.doppelganger import PrunedPair, prune_by_priors
+from satsfm.sfm.pairs import (
+    PosePrior,
+    exhaustive_pairs,
+    pairs_from_poses,
+    pairs_from_retrieval,
+    read_pairs,
+    unique_pairs,
+    write_pairs,
+)
+from satsfm.sfm.retrieval import Vlad, top_k_similar
+from satsfm.sfm.submodel import Submodel, read_submodel, write_submodel
+
+log = logging.getLogger(__name__)
+
+STEPS = ("features", "pairs", "matches", "prune", "mapping")
+STEP_SETTINGS = {
+    "features": ("intrinsics", "max_image_size", "max_num_features"),
+    "pairs": ("num_neighbors", "vlad_clusters", "prior_neighbors", "prior_max_distance_m",
+              "prior_max_heading_diff_deg", "retrieval_with_priors", "seed"),
+    "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
+    "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
+    "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion"),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SfmResult:
+    """The submodels (largest first) and the images no submodel registered."""
+
+    out_dir: Path
+    submodels: tuple[Submodel, ...]
+    unregistered: tuple[str, ...]
+    unreadable: tuple[str, ...]
+    summary: dict
+
+
+def _readable_images(site: Site) -> tuple[list[str], list[str], dict[str, tuple[int, int]]]:
+    """Image file names that decode, those that do not, and each readable image's (width, height)."""
+    readable, unreadable, sizes = [], [], {}
+    for path in site.image_paths:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None or img.size == 0:
+            unreadable.append(path.name)
+            continue
+        readable.append(path.name)
+        sizes[path.name] = (img.shape[1], img.shape[0])
+    return readable, unreadable, sizes
+
+
+def camera_specs(site: Site, names: list[str], sizes: Mapping[str, tuple[int, int]],
+                 conf: SfmConfig) -> dict[str, colmap.CameraSpec]:  # fmt: skip
+    """Known intrinsics per image name, from the reference JSON when the settings allow it and its
+    size matches the image."""
+    if conf.intrinsics == "estimate":
+        return {}
+    specs = {}
+    for name in names:
+        stem = Path(name).stem
+        ref = site.reference_paths.get(stem)
+        k = read_metadata(ref).intrinsics if ref is not None else None
+        if k is None or (k.width, k.height) not in ((None, None), sizes[name]):
+            if conf.intrinsics == "reference":
+                raise SatsfmError(f"{name}: no usable intrinsics in reference/ (--intrinsics reference)")
+            continue
+        specs[name] = colmap.CameraSpec.from_wriva(k)
+    return specs
+
+
+def read_priors(path: str | Path) -> dict[str, PosePrior]:
+    """Position priors ``{stem: {east_m, north_m, heading_deg[, confidence]}}`` (ENU about any origin)."""
+    data = read_json_object(path)
+    try:
+        return {stem: PosePrior(float(p["east_m"]), float(p["north_m"]), float(p["heading_deg"]),
+                                float(p.get("confidence", 1.0))) for stem, p in data.items()}  # fmt: skip
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SatsfmError(f"{path}: priors need east_m, north_m, heading_deg per image ({exc})") from None
+
+
+class _Steps:
+    """Which steps are done, with the settings they ran with (``steps.json``)."""
+
+    def __init__(self, out_dir: Path, conf: SfmConfig, priors_key: str):
+        self.path = out_dir / "steps.json"
+        self.done = read_json_object(self.path) if self.path.exists() else {}
+        self.keys = {}
+        for step in STEPS:
+            settings = {k: getattr(conf, k) for k in STEP_SETTINGS[step]}
+            if step in ("pairs", "prune"):
+                settings["priors"] = priors_key
+            self.keys[step] = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+        stale = next((s for s in STEPS if self.done.get(s) != self.keys[s]), None)
+        if stale is not None:  # a step that must rerun invalidates every later one
+            for s in STEPS[STEPS.index(stale) :]:
+                self.done.pop(s, None)
+
+    def is_done(self, step: str) -> bool:
+        return step in self.done
+
+    def mark(self, step: str) -> None:
+        self.done[step] = self.keys[step]
+        write_json(self.path, self.done)
+
+
+def run(
+    site_dir: str | Path,
+    out_dir: str | Path,
+    conf: SfmConfig | None = None,
+    priors: Mapping[str, PosePrior] | None = None,
+) -> SfmResult:
+    """Run the SfM stage on a site into ``out_dir/sfm`` (resumable); see the module docstring."""
+    conf = (conf or SfmConfig()).validated()
+    site = load_site(site_dir)
+    sfm_dir = Path(out_dir) / "sfm"
+    sfm_dir.mkdir(parents=True, exist_ok=True)
+    priors = dict(priors or {})
+    priors_key = hashlib.sha1(json.dumps({k: vars(v) for k, v in sorted(priors.items())}).encode()).hexdigest()[:16]
+    steps = _Steps(sfm_dir, conf, priors_key)
+    write_json(sfm_dir / "config.json", {"site": str(Path(site_dir).resolve()), "sfm": conf.to_dict(),
+                                         "num_priors": len(priors)})  # fmt: skip
+    database = sfm_dir / "database.db"
+    names, unreadable, sizes = _readable_images(site)
+    if not names:
+        raise SatsfmError(f"site {site.root}: none of its {len(site.image_paths)} images can be read")
+    for name in unreadable:
+        log.warning("sfm: %s cannot be read; it is left out of SfM and listed as unreadable", name)
+    timings: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    progress = tqdm(total=len(STEPS), desc="sfm", unit="step", leave=False, disable=None)
+
+    with colmap.colmap_log_to(sfm_dir / "logs"):
+        t0 = time.perf_counter()
+        if not steps.is_done("features"):
+            database.unlink(missing_ok=True)
+            specs = camera_specs(site, names, sizes, conf)
+            with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
+                colmap.extract_features(database, site.image_dir, names, specs, conf, bar.update)
+            steps.mark("features")
+        timings["features_s"] = time.perf_counter() - t0
+        progress.update()
+
+        t0 = time.perf_counter()
+        pairs_path = sfm_dir / "pairs.txt"
+        if not steps.is_done("pairs"):
+            write_pairs(pairs_path, select_pairs(database, names, conf, priors))
+            steps.mark("pairs")
+        counts["pairs"] = len(read_pairs(pairs_path))
+        timings["pairs_s"] = time.perf_counter() - t0
+        progress.update()
+
+        t0 = time.perf_counter()
+        if not steps.is_done("matches"):
+            colmap.match_pairs(database, pairs_path, conf)
+            steps.mark("matches")
+        timings["matches_s"] = time.perf_counter() - t0
+        progress.update()
+
+        t0 = time.perf_counter()
+        pruned_path = sfm_dir / "pruned_pairs.json"
+        if not steps.is_done("prune"):
+            verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
+            pruned = prune_pairs(verified, conf, priors)
+            colmap.remove_pairs(database, [p.names for p in pruned])
+            write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned]})
+            steps.mark("prune")
+        pruned_record = read_json_object(pruned_path)
+        counts["verified_pairs"] = pruned_record["verified"]
+        counts["pruned_pairs"] = len(pruned_record["pruned"])
+        timings["prune_s"] = time.perf_counter() - t0
+        progress.update()
+
+        t0 = time.perf_counter()
+        if not steps.is_done("mapping"):
+            _map(database, site, sfm_dir, conf, len(names))
+            steps.mark("mapping")
+        timings["mapping_s"] = time.perf_counter() - t0
+        progress.update()
+    progress.close()
+
+    submodels = tuple(read_submodel(d) for d in _submodel_dirs(sfm_dir))
+    registered = {n for s in submodels for n in s.names}
+    unregistered = tuple(n for n in names if n not in registered)
+    summary = {
+        "num_images": len(site.image_paths),
+        "num_registered": len(registered),
+        "submodels": [{"id": s.id, "path": s.path.name, "num_images": len(s.images)} for s in submodels],
+        "unregistered": list(unregistered),
+        "unreadable": unreadable,
+        "counts": counts,
+        "timings_s": {k: round(v, 2) for k, v in timings.items()},
+    }
+    write_json(sfm_dir / "summary.json", summary)
+    log.info(
+        "sfm: %d/%d images registered in %d submodel(s) %s, %d pairs, %d verified, %d pruned, %.0f s -> %s",
+        len(registered), len(site.image_paths), len(submodels), [len(s.images) for s in submodels],
+        counts["pairs"], counts["verified_pairs"], counts["pruned_pairs"], sum(timings.values()), sfm_dir,
+    )  # fmt: skip
+    return SfmResult(sfm_dir, submodels, unregistered, tuple(unreadable), summary)
+
+
+def select_pairs(database: Path, names: list[str], conf: SfmConfig, priors: Mapping[str, PosePrior]) -> list:
+    """Retrieval top-N (all pairs when N covers the collection); with priors, spatial pairs plus a
+    small retrieval top-k that catches images whose prior is wrong."""
+    k = conf.retrieval_with_priors if priors else conf.num_neighbors
+    if k >= len(names) - 1:
+        retrieval = exhaustive_pairs(names)
+    else:
+        descriptors = colmap.read_descriptors(database)
+        vlad = Vlad(conf.vlad_clusters)
+        vlad.fit([descriptors[n] for n in names], np.random.default_rng([conf.seed, 1]))
+        global_desc = np.stack([vlad.encode(descriptors[n]) for n in names])
+        retrieval = pairs_from_retrieval(names, top_k_similar(global_desc, k))
+    if not priors:
+        return retrieval
+    by_name = {n: priors[Path(n).stem] for n in names if Path(n).stem in priors}
+    spatial = pairs_from_poses(by_name, conf.prior_neighbors, conf.prior_max_distance_m,
+                               conf.prior_max_heading_diff_deg)  # fmt: skip
+    return unique_pairs(retrieval + spatial)
+
+
+def prune_pairs(
+    verified: list[colmap.VerifiedPair], conf: SfmConfig, priors: Mapping[str, PosePrior]
+) -> list[PrunedPair]:
+    if conf.doppelganger == "none" or not priors:
+        return []
+    return prune_by_priors(verified, priors, max_distance_m=conf.geo_prune_distance_m,
+                           max_yaw_diff_deg=conf.geo_prune_max_yaw_diff_deg,
+                           min_confidence=conf.geo_prune_min_confidence)  # fmt: skip
+
+
+def _submodel_dirs(sfm_dir: Path) -> list[Path]:
+    dirs = [d for d in sfm_dir.iterdir() if d.is_dir() and d.name.isdigit() and (d / "submodel.json").exists()]
+    return sorted(dirs, key=lambda d: int(d.name))
+
+
+def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int) -> None:
+    for d in sfm_dir.iterdir():
+        if d.is_dir() and (d.name.isdigit() or d.name == "mapper"):
+            shutil.rmtree(d)
+    with tqdm(total=num_images, desc="sfm mapping", unit="img", leave=False, disable=None) as bar:
+        recs = colmap.incremental_mapping(database, site.image_dir, sfm_dir / "mapper", conf, lambda: bar.update())
+    ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
+    for k, rec in enumerate(ordered_recs):
+        write_submodel(rec, k, sfm_dir / str(k))
+    shutil.rmtree(sfm_dir / "mapper", ignore_errors=True)

@@ -1,0 +1,142 @@
+"""What later stages need of a COLMAP submodel: its up direction, and every image levelled to a 2-D
+centre and yaw.
+
+Levelling: the cameras' right vectors (first row of ``cam_from_model``'s rotation) of upright photos
+are horizontal however they pitch; the up direction is the one most orthogonal to all of them, with
+the camera up vectors (minus the second row: camera y points down) deciding the rest and the sign.
+``level_from_model`` rotates it onto +z with the smallest rotation. In the levelled frame a camera's yaw
+is the azimuth of its optical axis, clockwise from +y, like a heading whose north is unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from satsfm.io.jsonfile import read_json_object, write_json
+
+SUBMODEL_JSON = "submodel.json"
+
+
+def robust_up(
+    rights: np.ndarray, ups: np.ndarray, centres: np.ndarray, max_roll_deg: float = 10.0, iterations: int = 3
+) -> np.ndarray:
+    """The up direction of a model from its cameras' right and up unit vectors and centres, all ``(N, 3)``.
+
+    Upright photos keep their right vector horizontal however much they pitch, and people walk on
+    roughly level ground, so up is the direction most orthogonal to every right vector and to the
+    spread of the centres: the smallest eigenvector of ``sum r r^T + sum d d^T / mean |d|^2`` (``d`` a
+    centre minus their mean). A small term ``0.1 * sum (I - u u^T)`` pulling towards the camera ups
+    decides what is left free (a few cameras facing one way on one spot). Cameras rolled more than
+    ``max_roll_deg`` from the estimate are dropped and the estimate redone. The sign follows the ups.
+    """
+    keep = np.ones(len(rights), bool)
+    up = ups.mean(axis=0)
+    d = centres - centres.mean(axis=0)
+    spread = d.T @ d / max(float((d**2).sum(axis=1).mean()), 1e-12)
+    for _ in range(iterations):
+        r, u = rights[keep], ups[keep]
+        m = r.T @ r + spread + 0.1 * (len(u) * np.eye(3) - u.T @ u)
+        up = np.linalg.eigh(m)[1][:, 0]
+        up *= np.sign(up @ u.sum(axis=0)) or 1.0
+        roll_ok = np.abs(rights @ up) <= np.sin(np.radians(max_roll_deg))
+        if roll_ok.sum() < 2 or (roll_ok == keep).all():
+            break
+        keep = roll_ok
+    return up / np.linalg.norm(up)
+
+
+def rotation_onto_z(up: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit ``up`` onto +z (Rodrigues)."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up, z)
+    s, c = np.linalg.norm(axis), float(up @ z)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx
+
+
+@dataclass(frozen=True)
+class LevelledImage:
+    name: str
+    xy: tuple[float, float]  # levelled centre, model units
+    z: float
+    yaw_deg: float  # clockwise from levelled +y
+    tilt_deg: float  # angle between the camera's up and the model's up
+
+
+@dataclass(frozen=True)
+class Submodel:
+    """One COLMAP submodel's summary, written as ``<dir>/submodel.json`` beside the binary model."""
+
+    id: int
+    path: Path
+    up_model: np.ndarray
+    level_from_model: np.ndarray
+    images: tuple[LevelledImage, ...]
+    num_points3d: int
+    mean_reprojection_error_px: float
+
+    @property
+    def names(self) -> list[str]:
+        return [im.name for im in self.images]
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "num_images": len(self.images),
+            "num_points3D": self.num_points3d,
+            "mean_reprojection_error_px": self.mean_reprojection_error_px,
+            "up_model": self.up_model.tolist(),
+            "level_from_model": self.level_from_model.tolist(),
+            "images": [
+                {"name": im.name, "stem": Path(im.name).stem, "xy_level": list(im.xy), "z_level": im.z,
+                 "yaw_level_deg": im.yaw_deg, "tilt_deg": im.tilt_deg}
+                for im in self.images
+            ],
+        }  # fmt: skip
+
+
+def summarize_reconstruction(rec: pycolmap.Reconstruction, submodel_id: int, path: Path) -> Submodel:
+    ids = sorted(rec.reg_image_ids(), key=lambda i: rec.image(i).name)
+    rotations = np.array([rec.image(i).cam_from_world().rotation.matrix() for i in ids])
+    centres = np.array([rec.image(i).projection_center() for i in ids])
+    ups = -rotations[:, 1, :]
+    up = robust_up(rotations[:, 0, :], ups, centres)
+    level_from_model = rotation_onto_z(up)
+    images = []
+    for name_id, R, c, cam_up in zip(ids, rotations, centres, ups, strict=True):
+        p = level_from_model @ c
+        forward = level_from_model @ R[2]
+        images.append(LevelledImage(
+            name=rec.image(name_id).name,
+            xy=(float(p[0]), float(p[1])),
+            z=float(p[2]),
+            yaw_deg=float(np.degrees(np.arctan2(forward[0], forward[1]))),
+            tilt_deg=float(np.degrees(np.arccos(np.clip(cam_up @ up / np.linalg.norm(cam_up), -1, 1)))),
+        ))  # fmt: skip
+    return Submodel(submodel_id, path, up, level_from_model, tuple(images), rec.num_points3D(),
+                    float(rec.compute_mean_reprojection_error()))  # fmt: skip
+
+
+def write_submodel(rec: pycolmap.Reconstruction, submodel_id: int, out_dir: Path) -> Submodel:
+    """Write the binary COLMAP model and its ``submodel.json`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rec.write(out_dir)
+    sub = summarize_reconstruction(rec, submodel_id, out_dir)
+    write_json(out_dir / SUBMODEL_JSON, sub.to_dict())
+    return sub
+
+
+def read_submodel(model_dir: str | Path) -> Submodel:
+    model_dir = Path(model_dir)
+    d = read_json_object(model_dir / SUBMODEL_JSON)
+    images = tuple(LevelledImage(im["name"], tuple(im["xy_level"]), im["z_level"], im["yaw_level_deg"], im["tilt_deg"])
+                   for im in d["images"])  # fmt: skip
+    return Submodel(d["id"], model_dir, np.array(d["up_model"]), np.array(d["level_from_model"]), images,
+                    d["num_points3D"], d["mean_reprojection_error_px"])  # fmt: skip

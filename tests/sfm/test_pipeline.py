@@ -1,0 +1,117 @@
+"""The SfM stage end to end on small synthetic sites, with real pycolmap."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from satsfm import sfm
+from satsfm.cli import main
+from satsfm.errors import SatsfmError
+from satsfm.sfm.submodel import read_submodel
+from satsfm.synthetic.generate import load_site_record
+
+from .conftest import centre_errors
+
+
+@pytest.fixture(scope="module")
+def walk_run(campus_walk, tmp_path_factory):
+    out = tmp_path_factory.mktemp("walk-run")
+    return sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8)), out
+
+
+def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
+    """Every image registers; a weak view (67 inliers between two neighbours) may split the walk in two."""
+    result, out = walk_run
+    record, _ = load_site_record(campus_walk)
+    assert not result.unregistered and 1 <= len(result.submodels) <= 2
+    assert sum(len(s.images) for s in result.submodels) == 14
+    assert len(result.submodels[0].images) >= 10
+    for sub in result.submodels:
+        errors, up_error_deg, _ = centre_errors(sub, record)
+        print(f"submodel {sub.id}: {len(sub.images)} images, centre error median {np.median(errors):.3f} m, "
+              f"max {errors.max():.3f} m, up {up_error_deg:.2f} deg")  # fmt: skip
+        assert np.median(errors) <= 0.10
+        if len(sub.images) >= 5:
+            assert up_error_deg <= 2.0
+        # levelled yaws turn like the true headings (up to one unknown rotation)
+        truth = np.array([record["images"][im.name[:-4]]["heading_grid_deg"] for im in sub.images])
+        offset = (np.array([im.yaw_deg for im in sub.images]) - truth + 180.0) % 360.0 - 180.0
+        spread = np.abs((offset - np.median(offset) + 180.0) % 360.0 - 180.0)
+        assert spread.max() < 2.0
+        assert all(im.tilt_deg < 15.0 for im in sub.images)
+    for name in ("cameras.bin", "images.bin", "points3D.bin", "submodel.json"):
+        assert (out / "sfm" / "0" / name).exists()
+    assert read_submodel(out / "sfm" / "0").names == result.submodels[0].names
+
+
+def test_pairs_come_from_retrieval_and_logs_go_to_a_file(walk_run):
+    result, out = walk_run
+    pairs = (out / "sfm" / "pairs.txt").read_text().splitlines()
+    assert 14 * 8 / 2 <= len(pairs) < 14 * 13 / 2  # top-8 each, symmetrised, not exhaustive
+    assert result.summary["counts"]["pairs"] == len(pairs)
+    assert list((out / "sfm" / "logs").glob("colmap.log.*"))
+
+
+def test_rerun_resumes_without_redoing_steps(campus_walk, walk_run):
+    result, out = walk_run
+    db_mtime = (out / "sfm" / "database.db").stat().st_mtime_ns
+    model_mtime = (out / "sfm" / "0" / "images.bin").stat().st_mtime_ns
+    again = sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8))
+    assert (out / "sfm" / "database.db").stat().st_mtime_ns == db_mtime
+    assert (out / "sfm" / "0" / "images.bin").stat().st_mtime_ns == model_mtime
+    assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
+    steps = json.loads((out / "sfm" / "steps.json").read_text())
+    assert set(steps) == {"features", "pairs", "matches", "prune", "mapping"}
+
+
+def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, tmp_path):
+    site = tmp_path / "site"
+    shutil.copytree(campus_walk, site)
+    (site / "ground" / "broken.jpg").write_bytes(b"not a jpeg")
+    result = sfm.run(site, tmp_path / "out", sfm.SfmConfig(num_neighbors=8))
+    assert result.unreadable == ("broken.jpg",)
+    assert result.summary["unreadable"] == ["broken.jpg"]
+    assert sum(len(s.images) for s in result.submodels) == 14
+
+
+def test_identical_images_give_a_flagged_empty_result(campus_walk, tmp_path):
+    site = tmp_path / "same"
+    (site / "ground").mkdir(parents=True)
+    image = next((campus_walk / "ground").iterdir())
+    for k in range(5):
+        shutil.copy(image, site / "ground" / f"copy{k}.jpg")
+    result = sfm.run(site, tmp_path / "out")
+    assert result.submodels == ()
+    assert len(result.unregistered) == 5
+    assert json.loads((tmp_path / "out" / "sfm" / "summary.json").read_text())["num_registered"] == 0
+
+
+def test_bad_input_gives_one_line_errors(tmp_path, capsys):
+    with pytest.raises(SatsfmError, match="site folder not found"):
+        sfm.run(tmp_path / "missing", tmp_path / "out")
+    (tmp_path / "empty" / "ground").mkdir(parents=True)
+    with pytest.raises(SatsfmError, match="has no images"):
+        sfm.run(tmp_path / "empty", tmp_path / "out")
+    (tmp_path / "junk" / "ground").mkdir(parents=True)
+    (tmp_path / "junk" / "ground" / "a.jpg").write_bytes(b"junk")
+    assert main(["sfm", str(tmp_path / "junk"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"satsfm: error: site {tmp_path / 'junk'}: none of its 1 images can be read"]
+    with pytest.raises(SatsfmError, match="intrinsics must be one of"):
+        sfm.run(tmp_path / "junk", tmp_path / "out", sfm.SfmConfig(intrinsics="exif"))
+
+
+def test_images_without_intrinsics_get_an_estimated_camera(campus_walk, tmp_path):
+    site = tmp_path / "no-ref"
+    shutil.copytree(campus_walk / "ground", site / "ground")
+    big = cv2.imread(str(next((site / "ground").iterdir())))
+    cv2.imwrite(str(site / "ground" / "other-size.jpg"), cv2.resize(big, (320, 240)))
+    result = sfm.run(site, tmp_path / "out", sfm.SfmConfig(num_neighbors=8))
+    import pycolmap
+
+    cameras = pycolmap.Reconstruction(result.submodels[0].path).cameras
+    assert all(c.model.name == "SIMPLE_RADIAL" for c in cameras.values())
+    assert sum(len(s.images) for s in result.submodels) >= 13
