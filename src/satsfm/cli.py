@@ -97,6 +97,27 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_crossview(args: argparse.Namespace) -> int:
+    from satsfm.crossview.pipeline import CrossviewConfig, run
+
+    settings = {}
+    if args.backend == "simulated":
+        settings = {
+            "outlier_rate": args.sim_outlier_rate,
+            "doppel_rate": args.sim_doppel_rate,
+            "sigma_m": args.sim_sigma_m,
+            "sigma_deg": args.sim_sigma_deg,
+            "topk_recall": args.sim_topk_recall,
+        }
+    seed = args.sim_seed if args.backend == "simulated" else args.seed
+    conf = CrossviewConfig(backend=args.backend, top_k=args.top_k, seed=seed, backend_settings=settings)
+    hyps = run(args.site_dir, args.out, conf)
+    label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
+    print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each; "
+          f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors, like every other satsfm error."""
 
@@ -155,6 +176,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--doppelganger", choices=["geo", "none"], default="geo", help="doppelganger pruning")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_sfm)
+
+    p = sub.add_parser("crossview", help="cross-view pose hypotheses of every ground image, into OUT/crossview/")
+    p.add_argument("site_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/crossview/)")
+    p.add_argument("--backend", default="classical", help="classical | simulated (default classical)")
+    p.add_argument("--top-k", type=int, default=5, help="hypotheses per image (default 5)")
+    p.add_argument("--seed", type=int, default=0)
+    g = p.add_argument_group("simulated backend (a simulation from reference/, for experiments)")
+    g.add_argument("--sim-outlier-rate", type=float, default=0.2, help="top-1 uniform outlier probability")
+    g.add_argument("--sim-doppel-rate", type=float, default=0.0, help="top-1 look-alike-place outlier probability")
+    g.add_argument("--sim-sigma-m", type=float, default=3.0, help="position noise of true hypotheses, m")
+    g.add_argument("--sim-sigma-deg", type=float, default=5.0, help="heading noise of true hypotheses, deg")
+    g.add_argument("--sim-topk-recall", type=float, default=0.5, help="P(true pose among the lower ranks | outlier)")
+    g.add_argument("--sim-seed", type=int, default=0)
+    p.set_defaults(func=_cmd_crossview)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

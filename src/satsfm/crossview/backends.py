@@ -1,0 +1,95 @@
+"""The cross-view backend interface and its registry.
+
+A backend turns one :class:`Query` (a ground image, what is known about its camera) into ranked
+hypotheses against the site's satellite cells (:class:`SearchArea`). Backends register under a name
+(``@register("classical")``) and are built by :func:`make_backend` from the stage's config.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
+from satsfm.crossview.tiling import Cell
+from satsfm.errors import SatsfmError
+from satsfm.geo.enu import LocalEnu
+from satsfm.geo.raster import GeoRaster
+from satsfm.io.wriva import WrivaIntrinsics, WrivaMetadata
+
+
+@dataclass(frozen=True)
+class Query:
+    """One ground image to localise."""
+
+    stem: str
+    image_path: Path
+    intrinsics: WrivaIntrinsics | None
+    reference: WrivaMetadata | None = None
+    """Ground truth; only the simulated backend may read it."""
+    gravity_pitch_roll_deg: tuple[float, float] | None = None
+    """Pitch and roll from an SfM submodel's gravity, when one exists."""
+
+
+@dataclass(frozen=True)
+class SearchArea:
+    """The site's rasters, their cells and the local ENU frame hypotheses are expressed in."""
+
+    site_root: Path
+    frame: LocalEnu
+    rasters: tuple[GeoRaster, ...]
+    cells: tuple[Cell, ...]
+
+    def bounds_enu_m(self) -> tuple[float, float, float, float]:
+        """(east min, east max, north min, north max) of all cells."""
+        corners = np.concatenate([c.footprint_enu_m for c in self.cells])
+        return (float(corners[:, 0].min()), float(corners[:, 0].max()),
+                float(corners[:, 1].min()), float(corners[:, 1].max()))  # fmt: skip
+
+    def cell_at(self, east_m: float, north_m: float) -> Cell:
+        """The cell whose centre is nearest to a point."""
+        centres = np.array([c.center_enu_m for c in self.cells])
+        return self.cells[int(np.argmin(np.hypot(centres[:, 0] - east_m, centres[:, 1] - north_m)))]
+
+    def hypothesis(self, east_m: float, north_m: float, heading_deg: float, score: float, backend: str) -> Hypothesis:
+        lat, lon, _ = self.frame.lla_from_enu([east_m, north_m, 0.0])
+        heading = float((heading_deg + 180.0) % 360.0 - 180.0)
+        return Hypothesis(float(east_m), float(north_m), float(lat), float(lon), heading, float(score),
+                          self.cell_at(east_m, north_m).id, backend)  # fmt: skip
+
+
+class Backend(Protocol):
+    name: str
+
+    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
+
+
+_REGISTRY: dict[str, Callable[..., Backend]] = {}
+
+
+def register(name: str) -> Callable:
+    def decorate(factory: Callable[..., Backend]) -> Callable[..., Backend]:
+        _REGISTRY[name] = factory
+        return factory
+
+    return decorate
+
+
+def backend_names() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def make_backend(name: str, **settings) -> Backend:
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise SatsfmError(f"unknown cross-view backend {name!r} (known: {', '.join(sorted(_REGISTRY))})")
+    return _REGISTRY[name](**settings)
+
+
+def _load_builtin() -> None:
+    from satsfm.crossview import simulated  # noqa: F401  (registers itself)

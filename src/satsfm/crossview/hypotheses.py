@@ -1,0 +1,105 @@
+"""Per-image cross-view pose hypotheses: the artifact ``OUT/crossview/hypotheses.json`` and the top-1
+WRIVA-CVGL predictions ``OUT/crossview/submission/<site>/<stem>.json``.
+
+A hypothesis is a 3-DoF ground pose: east/north metres in the site's local ENU frame (its origin is
+stored in the file), its lat/lon, a true heading, a score (higher is better; backends say how it is
+scaled), the satellite cell it came from and the backend that made it. Hypotheses are ranked best first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from satsfm.errors import SatsfmError
+from satsfm.geo.enu import LocalEnu
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+from satsfm.io.jsonfile import read_json_object, write_json
+from satsfm.io.submission import prediction_from_pose, write_prediction
+
+HYPOTHESES_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    east_m: float
+    north_m: float
+    lat_deg: float
+    lon_deg: float
+    heading_deg: float
+    score: float
+    cell_id: str
+    backend: str
+
+
+@dataclass(frozen=True)
+class ImageHypotheses:
+    """One image's ranked hypotheses; ``status`` says how they were obtained (e.g. ``fallback: ...``)."""
+
+    stem: str
+    hypotheses: tuple[Hypothesis, ...]
+    pitch_deg: float = 0.0
+    status: str = "ok"
+    confidence: float = 0.0
+    """How much the top-1 can be trusted, 0..1 (backend-specific; written as the prediction's confidence)."""
+
+    @property
+    def top(self) -> Hypothesis | None:
+        return self.hypotheses[0] if self.hypotheses else None
+
+
+@dataclass(frozen=True)
+class HypothesisSet:
+    site: str
+    frame: LocalEnu
+    backend: str
+    images: Mapping[str, ImageHypotheses]
+    meta: dict = field(default_factory=dict)
+    """Backend settings and notes (a simulation says so here)."""
+
+    def to_dict(self) -> dict:
+        return {
+            "version": HYPOTHESES_VERSION,
+            "site": self.site,
+            "frame": self.frame.to_dict(),
+            "backend": self.backend,
+            "meta": self.meta,
+            "images": {
+                stem: {"status": im.status, "pitch_deg": im.pitch_deg, "confidence": im.confidence,
+                       "hypotheses": [asdict(h) for h in im.hypotheses]}
+                for stem, im in sorted(self.images.items())
+            },
+        }  # fmt: skip
+
+
+def write_hypotheses(path: str | Path, hyps: HypothesisSet) -> Path:
+    return write_json(path, hyps.to_dict())
+
+
+def read_hypotheses(path: str | Path) -> HypothesisSet:
+    data = read_json_object(path)
+    if data.get("version") != HYPOTHESES_VERSION:
+        raise SatsfmError(f"{path}: not a satsfm hypothesis file of version {HYPOTHESES_VERSION}")
+    images = {
+        stem: ImageHypotheses(stem, tuple(Hypothesis(**h) for h in im["hypotheses"]), im["pitch_deg"], im["status"],
+                              im["confidence"])
+        for stem, im in data["images"].items()
+    }  # fmt: skip
+    return HypothesisSet(data["site"], LocalEnu.from_dict(data["frame"]), data["backend"], images, data["meta"])
+
+
+def write_top1_submission(pred_dir: str | Path, hyps: HypothesisSet) -> list[Path]:
+    """Each image's top-1 hypothesis as a WRIVA-CVGL prediction; every image has one (a backend that
+    cannot localise an image gives it a fallback hypothesis and says so in its status)."""
+    paths = []
+    for stem, im in sorted(hyps.images.items()):
+        top = im.top
+        if top is None:
+            raise SatsfmError(f"image {stem} has no cross-view hypothesis, not even a fallback")
+        cam_from_enu = cam_from_enu_from_heading_pitch_roll(top.heading_deg, im.pitch_deg, 0.0)
+        status = f"crossview-{hyps.backend}" + ("" if im.status == "ok" else f" {im.status}")
+        pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, cam_from_enu, confidence=im.confidence,
+                                    status=status)  # fmt: skip
+        paths.append(write_prediction(pred_dir, pred))
+    return paths

@@ -1,0 +1,98 @@
+"""``satsfm crossview``: every ground image of a site -> K pose hypotheses against its satellite rasters.
+
+Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
+``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
+``OUT/crossview/config.json``. A rerun with the same settings reuses the finished hypotheses.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from satsfm.crossview.backends import Query, SearchArea, make_backend
+from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
+from satsfm.crossview.tiling import site_frame, tile_raster
+from satsfm.errors import SatsfmError
+from satsfm.geo.raster import GeoRaster
+from satsfm.io.jsonfile import read_json_object, write_json
+from satsfm.io.site import Site, load_site
+from satsfm.io.wriva import read_metadata
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CrossviewConfig:
+    backend: str = "classical"
+    top_k: int = 5
+    cell_m: float = 70.0
+    overlap: float = 0.5
+    seed: int = 0
+    backend_settings: dict = field(default_factory=dict)
+    """Passed to the backend (e.g. the simulated backend's outlier_rate, sigma_m, ...)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def search_area(site: Site, conf: CrossviewConfig) -> SearchArea:
+    rasters = tuple(GeoRaster(p) for p in site.raster_paths)
+    frame = site_frame(list(rasters))
+    cells = tuple(c for k, r in enumerate(rasters)
+                  for c in tile_raster(r, k, frame, cell_m=conf.cell_m, overlap=conf.overlap))  # fmt: skip
+    return SearchArea(site.root, frame, rasters, cells)
+
+
+def _check_coverage(site: Site, area: SearchArea) -> None:
+    """With reference metadata, refuse rasters that cover none of the cameras and warn about the rest."""
+    refs = [read_metadata(p) for p in site.reference_paths.values()]
+    points = [(m.extrinsics.lat_deg, m.extrinsics.lon_deg) for m in refs if m.extrinsics is not None]
+    if not points:
+        return
+    lat, lon = np.array(points).T
+    inside = np.zeros(len(points), bool)
+    for r in area.rasters:
+        inside |= r.contains_pixel(*r.pixel_from_lat_lon(lat, lon))
+    if not inside.any():
+        raise SatsfmError(f"site {site.root}: its satellite rasters do not cover any of its {len(points)} "
+                          "reference cameras")  # fmt: skip
+    if not inside.all():
+        log.warning("crossview: %d of %d reference cameras lie outside every raster", (~inside).sum(), len(points))
+
+
+def run(site_dir: str | Path, out_dir: str | Path, conf: CrossviewConfig | None = None) -> HypothesisSet:
+    conf = conf or CrossviewConfig()
+    site = load_site(site_dir, require_rasters=True)
+    cv_dir = Path(out_dir) / "crossview"
+    hyp_path = cv_dir / "hypotheses.json"
+    settings = {"site": str(site.root.resolve()), "crossview": conf.to_dict()}
+    config_path = cv_dir / "config.json"
+    if hyp_path.exists() and config_path.exists() and read_json_object(config_path) == settings:
+        log.info("crossview: reusing %s", hyp_path)
+        return read_hypotheses(hyp_path)
+    backend = make_backend(conf.backend, top_k=conf.top_k, seed=conf.seed, **conf.backend_settings)
+    area = search_area(site, conf)
+    _check_coverage(site, area)
+    started = time.perf_counter()
+    images = {}
+    for path in tqdm(site.image_paths, desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None):
+        ref_path = site.reference_paths.get(path.stem)
+        meta = read_metadata(ref_path) if ref_path is not None else None
+        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta)
+        images[path.stem] = backend.localize(query, area)
+    meta = backend.settings() if hasattr(backend, "settings") else {}
+    hyps = HypothesisSet(site.name, area.frame, conf.backend, images, meta)
+    write_hypotheses(hyp_path, hyps)
+    write_top1_submission(cv_dir / "submission" / site.name, hyps)
+    write_json(config_path, settings)
+    log.info(
+        "crossview %s: %d images, %d cells in %d raster(s), top-%d each, %.1f s -> %s", conf.backend, len(images),
+        len(area.cells), len(area.rasters), conf.top_k, time.perf_counter() - started, cv_dir,
+    )  # fmt: skip
+    return hyps

@@ -1,0 +1,128 @@
+"""The ``simulated`` backend: hypotheses made from the reference poses by a stated noise model.
+
+A SIMULATION for ablations and for testing later stages without a matcher; it refuses sites without
+reference metadata and labels every output as simulated. Per image, with one seeded generator:
+
+- with probability ``outlier_rate`` the top-1 is a uniform outlier: east/north uniform over the
+  cells' extent, heading uniform;
+- else with probability ``doppel_rate`` it is a structured outlier: the true pose moved by one rigid
+  transform fixed for the site (the look-alike place), so such outliers form one coherent wrong
+  cluster. From ``site.json`` it maps the first doppelganger building onto its copy; without one it
+  is a 180 deg turn about a point drawn once from the seed;
+- else it is the true pose plus Gaussian noise (``sigma_m`` per axis, ``sigma_deg`` on heading).
+
+When the top-1 is an outlier, the noised true pose still appears at a random lower rank with
+probability ``topk_recall``. The other ranks are uniform outliers. Scores decrease with rank and carry
+no information; the confidence is a constant 0.5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyproj
+
+from satsfm.crossview.backends import Query, SearchArea, register
+from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.errors import SatsfmError
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.io.jsonfile import read_json_object
+
+NAME = "simulated"
+
+
+@dataclass(frozen=True)
+class RigidMotion2d:
+    """``p -> centre_to + R(turn) (p - centre_from)`` with R counter-clockwise; headings turn by -turn."""
+
+    centre_from: tuple[float, float]
+    centre_to: tuple[float, float]
+    turn_ccw_deg: float
+
+    def apply(self, east_m: float, north_m: float, heading_deg: float) -> tuple[float, float, float]:
+        t = np.radians(self.turn_ccw_deg)
+        dx, dy = east_m - self.centre_from[0], north_m - self.centre_from[1]
+        x = self.centre_to[0] + np.cos(t) * dx - np.sin(t) * dy
+        y = self.centre_to[1] + np.sin(t) * dx + np.cos(t) * dy
+        return float(x), float(y), heading_deg - self.turn_ccw_deg
+
+
+def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> RigidMotion2d:
+    """The site's look-alike motion, from ``site.json`` when it names doppelganger buildings."""
+    record_path = area.site_root / "site.json"
+    if record_path.exists():
+        record = read_json_object(record_path)
+        groups = record.get("doppelganger_groups") or []
+        if groups:
+            buildings = {b["id"]: b for b in record["layout"]["buildings"]}
+            a, b = buildings[groups[0][0]], buildings[groups[0][1]]
+            to_lonlat = pyproj.Transformer.from_crs(record["crs"], "EPSG:4326", always_xy=True)
+            e0, n0 = record["origin_grid_m"]
+
+            def enu(bld: dict) -> tuple[float, float]:
+                lon, lat = to_lonlat.transform(e0 + bld["cx"], n0 + bld["cy"])
+                x, y, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+                return float(x), float(y)
+
+            return RigidMotion2d(enu(a), enu(b), float(b["yaw_deg"] - a["yaw_deg"]))
+    e_min, e_max, n_min, n_max = area.bounds_enu_m()
+    pivot = (float(rng.uniform(e_min, e_max)), float(rng.uniform(n_min, n_max)))
+    return RigidMotion2d(pivot, pivot, 180.0)
+
+
+@register(NAME)
+class SimulatedBackend:
+    name = NAME
+
+    def __init__(self, *, top_k: int = 5, outlier_rate: float = 0.2, doppel_rate: float = 0.0,
+                 sigma_m: float = 3.0, sigma_deg: float = 5.0, topk_recall: float = 0.5, seed: int = 0,
+                 **_ignored) -> None:  # fmt: skip
+        if not (0 <= outlier_rate <= 1 and 0 <= doppel_rate <= 1 and outlier_rate + doppel_rate <= 1):
+            raise SatsfmError("simulated backend: outlier and doppelganger rates must be in [0, 1] and sum to <= 1")
+        if top_k < 1 or sigma_m < 0 or sigma_deg < 0 or not 0 <= topk_recall <= 1:
+            raise SatsfmError("simulated backend: needs top_k >= 1, sigmas >= 0 and topk_recall in [0, 1]")
+        self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
+        self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
+        self._motion: RigidMotion2d | None = None
+
+    def settings(self) -> dict:
+        return {"simulation": True, "top_k": self.top_k, "outlier_rate": self.outlier_rate,
+                "doppel_rate": self.doppel_rate, "sigma_m": self.sigma_m, "sigma_deg": self.sigma_deg,
+                "topk_recall": self.topk_recall, "seed": self.seed}  # fmt: skip
+
+    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
+        if query.reference is None:
+            raise SatsfmError(f"the simulated backend needs reference metadata, and {query.stem} has none")
+        ext = query.reference.extrinsics
+        if ext is None or not ext.has_orientation:
+            raise SatsfmError(f"the simulated backend needs a full reference pose, and {query.stem} lacks one")
+        if self._motion is None:
+            self._motion = doppelganger_motion(area, np.random.default_rng([self.seed, 1]))
+        # One generator per image, keyed by the stem: results do not depend on the order images come in.
+        rng = np.random.default_rng([self.seed, 2, *query.stem.encode()])
+        east, north, _ = area.frame.enu_from_lla(ext.lat_deg, ext.lon_deg, 0.0)
+        heading, pitch, _ = heading_pitch_roll_from_cam_from_enu(ext.cam_from_enu())
+        e_min, e_max, n_min, n_max = area.bounds_enu_m()
+
+        def uniform() -> tuple[float, float, float]:
+            return rng.uniform(e_min, e_max), rng.uniform(n_min, n_max), rng.uniform(-180, 180)
+
+        def noisy(e: float, n: float, h: float) -> tuple[float, float, float]:
+            return e + rng.normal(0, self.sigma_m), n + rng.normal(0, self.sigma_m), h + rng.normal(0, self.sigma_deg)
+
+        u = rng.uniform()
+        truth = noisy(float(east), float(north), heading)
+        if u < self.outlier_rate:
+            kind, poses = "uniform-outlier", [uniform()]
+        elif u < self.outlier_rate + self.doppel_rate:
+            kind, poses = "doppelganger-outlier", [noisy(*self._motion.apply(float(east), float(north), heading))]
+        else:
+            kind, poses = "true", [truth]
+        rest = [uniform() for _ in range(self.top_k - 1)]
+        if kind != "true" and rest and rng.uniform() < self.topk_recall:
+            rest[int(rng.integers(len(rest)))] = truth
+        poses += rest
+        scores = np.sort(rng.uniform(0, 1, len(poses)))[::-1]
+        hyps = tuple(area.hypothesis(e, n, h, s, NAME) for (e, n, h), s in zip(poses, scores, strict=True))
+        return ImageHypotheses(query.stem, hyps, pitch_deg=pitch, status=f"simulated {kind}", confidence=0.5)
