@@ -92,4 +92,4 @@ def make_backend(name: str, **settings) -> Backend:
 
 
 def _load_builtin() -> None:
-    from satsfm.crossview import simulated  # noqa: F401  (registers itself)
+    from satsfm.crossview import classical, simulated  # noqa: F401  (they register themselves)

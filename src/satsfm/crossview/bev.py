@@ -90,6 +90,32 @@ def overhead_to_bev(
                      borderMode=cv2.BORDER_REFLECT)  # fmt: skip
 
 
+def ground_mask(image_bgr: np.ndarray, *, seed_fraction: float = 0.15, bins: int = 16,
+                min_probability: float = 0.01, work_width: int = 160) -> np.ndarray:  # fmt: skip
+    """Training-free guess of which pixels see the ground: colours like those of the bottom rows (ground
+    close to an upright camera), connected to the bottom edge.
+
+    On a reduced copy: a ``bins``^3 Lab colour histogram of the bottom ``seed_fraction`` of the rows, each
+    pixel's colour probability under it, pixels above ``min_probability`` opened by 3x3, the components
+    touching the bottom row kept and closed by 5x5. Measured on 12 synthetic campus views against the
+    renderer's ground: precision median 0.96 (10th percentile 0.68), recall median 0.81. Returns bool (H, W).
+    """
+    h, w = image_bgr.shape[:2]
+    work_height = max(8, round(work_width * h / w))
+    small = cv2.resize(image_bgr, (work_width, work_height), interpolation=cv2.INTER_AREA)
+    lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).astype(np.int64)
+    index = (lab * bins) // 256
+    flat = (index[..., 0] * bins + index[..., 1]) * bins + index[..., 2]
+    seed = flat[int(work_height * (1.0 - seed_fraction)) :]
+    histogram = np.bincount(seed.ravel(), minlength=bins**3) / seed.size
+    candidate = (histogram[flat] > min_probability).astype(np.uint8)
+    candidate = cv2.morphologyEx(candidate, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    _, components = cv2.connectedComponents(candidate)
+    touching = np.setdiff1d(np.unique(components[-1]), [0])
+    mask = cv2.morphologyEx(np.isin(components, touching).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+
+
 def masked_ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     """Normalized cross-correlation of two equally shaped gray images over the cells where ``mask`` holds."""
     x, y = a[mask].astype(np.float64), b[mask].astype(np.float64)

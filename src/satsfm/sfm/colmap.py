@@ -4,8 +4,11 @@ incremental mapping. COLMAP's own log goes to a file; the caller shows progress.
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
-from collections.abc import Callable, Iterator, Mapping, Sequence
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,17 +24,33 @@ log = logging.getLogger(__name__)
 
 @contextlib.contextmanager
 def colmap_log_to(log_dir: Path) -> Iterator[None]:
-    """Send glog (COLMAP's log) to files ``log_dir/colmap.log.<time>.<pid>`` instead of the terminal."""
+    """Send COLMAP's log to ``log_dir`` instead of the terminal while the block runs.
+
+    glog writes ``log_dir/colmap.log.<time>.<pid>``; pycolmap's bindings switch glog's
+    ``alsologtostderr`` back on, so the process's stderr file descriptor also goes to
+    ``log_dir/colmap-stderr.log`` meanwhile, and ``sys.stderr`` (progress bars, Python warnings) is
+    pointed at the terminal's stderr for the block.
+    """
     log_dir.mkdir(parents=True, exist_ok=True)
     glog = pycolmap.logging
     before = glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold, glog.log_dir
     glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold = False, False, 3  # FATAL only on the terminal
     glog.log_dir = str(log_dir)
     glog.set_log_destination(glog.INFO, str(log_dir / "colmap.log."))
-    try:
-        yield
-    finally:
-        glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold, glog.log_dir = before
+    sys.stderr.flush()
+    terminal_fd = os.dup(2)
+    python_stderr = sys.stderr
+    with open(log_dir / "colmap-stderr.log", "ab") as capture:
+        os.dup2(capture.fileno(), 2)
+        sys.stderr = io.TextIOWrapper(os.fdopen(os.dup(terminal_fd), "wb"), write_through=True)
+        try:
+            yield
+        finally:
+            sys.stderr.close()
+            sys.stderr = python_stderr
+            os.dup2(terminal_fd, 2)
+            os.close(terminal_fd)
+            glog.logtostderr, glog.alsologtostderr, glog.stderrthreshold, glog.log_dir = before
 
 
 @dataclass(frozen=True)
@@ -62,28 +81,21 @@ def _extraction_options(conf: SfmConfig) -> pycolmap.FeatureExtractionOptions:
 def extract_features(
     database: Path,
     image_dir: Path,
-    names: Sequence[str],
-    cameras: Mapping[str, CameraSpec],
+    groups: Sequence[tuple[CameraSpec | None, list[str]]],
     conf: SfmConfig,
     progress: Callable[[int], None] = lambda n: None,
 ) -> None:
-    """SIFT for ``names``: one camera per distinct known spec; images without a spec share a camera per
-    image size and EXIF camera (COLMAP's AUTO mode) with estimated focal length."""
-    groups: dict[CameraSpec | None, list[str]] = {}
-    for name in names:
-        groups.setdefault(cameras.get(name), []).append(name)
-    for spec, group in groups.items():
+    """SIFT for each group of image names, one COLMAP camera per group: the given spec, or (None) a
+    SIMPLE_RADIAL camera whose focal prior COLMAP takes from EXIF (else 1.2 x the longest side)."""
+    for spec, names in groups:
         reader = pycolmap.ImageReaderOptions()
-        if spec is None:
-            reader.camera_model = "SIMPLE_RADIAL"
-            mode = pycolmap.CameraMode.AUTO
-        else:
-            reader.camera_model = spec.model
+        reader.camera_model = "SIMPLE_RADIAL" if spec is None else spec.model
+        if spec is not None:
             reader.camera_params = ",".join(f"{p:.10g}" for p in spec.params)
-            mode = pycolmap.CameraMode.SINGLE
-        pycolmap.extract_features(database, image_dir, image_names=group, camera_mode=mode, reader_options=reader,
-                                  extraction_options=_extraction_options(conf), device=pycolmap.Device.cpu)  # fmt: skip
-        progress(len(group))
+        pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=reader, extraction_options=_extraction_options(conf),
+                                  device=pycolmap.Device.cpu)  # fmt: skip
+        progress(len(names))
 
 
 def match_pairs(database: Path, pairs_path: Path, conf: SfmConfig) -> None:
@@ -193,5 +205,33 @@ def incremental_mapping(
     options.mapper.init_min_num_inliers = conf.init_min_num_inliers
     options.mapper.init_min_tri_angle = conf.init_min_tri_angle_deg
     options.mapper.init_max_forward_motion = conf.init_max_forward_motion
+    options.mapper.abs_pose_min_num_inliers = conf.abs_pose_min_num_inliers
+    # Cameras stay as given: known intrinsics are right, and a focal refined on the first weak pairs of a
+    # forward walk drifts (Lund: 1035 px -> 388..2071 px, 2 of 29 images registered); estimated
+    # cameras are calibrated on a first model instead (``self_calibrate``).
+    options.ba_refine_focal_length = False
+    options.ba_refine_extra_params = False
+    options.ba_refine_principal_point = False
     out_dir.mkdir(parents=True, exist_ok=True)
     return pycolmap.incremental_mapping(database, image_dir, out_dir, options=options, next_image_callback=next_image)
+
+
+def self_calibrate(database: Path, rec: pycolmap.Reconstruction) -> dict[int, list[float]]:
+    """Refine the focal length and distortion of ``rec``'s cameras by bundle adjustment and write them
+    to the database; returns the new parameters per camera id."""
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = True
+    options.refine_extra_params = True
+    options.refine_principal_point = False
+    pycolmap.bundle_adjustment(rec, options)
+    db = pycolmap.Database.open(database)
+    try:
+        calibrated = {}
+        for camera in db.read_all_cameras():
+            if camera.camera_id in rec.cameras:
+                camera.params = rec.cameras[camera.camera_id].params
+                db.update_camera(camera)
+                calibrated[camera.camera_id] = [float(v) for v in camera.params]
+        return calibrated
+    finally:
+        db.close()

@@ -16,8 +16,12 @@ class SfmConfig:
 
     num_neighbors: int = 40
     """Retrieval pairs: each image is paired with its N most similar images (the paper's N = 40)."""
-    vlad_clusters: int = 64
+    vlad_clusters: int = 1024
     """Visual words of the VLAD global descriptor, learned on the collection's own SIFT."""
+    query_expansion: int = 5
+    """Average query expansion over this many neighbours before the top-N (0: off). Top-40 recall of the
+    pairs of a 320-image synthetic site that share facades and verify with >= 50 inliers (2040 pairs):
+    64 words 0.63, 256 words 0.74, 256 + QE 0.81, 512 + QE 0.87, 1024 + QE 0.91."""
     prior_neighbors: int = 10
     """With position priors: each image is also paired with its nearest cameras ..."""
     prior_max_distance_m: float = 40.0
@@ -49,6 +53,11 @@ class SfmConfig:
     init_min_tri_angle_deg: float = 4.0
     init_max_forward_motion: float = 0.99
     """COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences."""
+    abs_pose_min_num_inliers: int = 20
+    """Registration of a new image (COLMAP: 30); verified pairs already have >= 30 inliers at ratio 0.6."""
+    self_calibrate: bool = True
+    """Estimated cameras: map once with the focal prior fixed, refine the cameras on the largest model
+    by bundle adjustment, then map again with them (Lund: 2 -> 29 of 29 images registered)."""
     seed: int = 0
 
     def validated(self) -> SfmConfig:

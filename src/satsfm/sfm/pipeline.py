@@ -44,7 +44,7 @@ from satsfm.sfm.pairs import (
     unique_pairs,
     write_pairs,
 )
-from satsfm.sfm.retrieval import Vlad, top_k_similar
+from satsfm.sfm.retrieval import Vlad, query_expansion, top_k_similar
 from satsfm.sfm.submodel import Submodel, read_submodel, write_submodel
 
 log = logging.getLogger(__name__)
@@ -52,11 +52,12 @@ log = logging.getLogger(__name__)
 STEPS = ("features", "pairs", "matches", "prune", "mapping")
 STEP_SETTINGS = {
     "features": ("intrinsics", "max_image_size", "max_num_features"),
-    "pairs": ("num_neighbors", "vlad_clusters", "prior_neighbors", "prior_max_distance_m",
+    "pairs": ("num_neighbors", "vlad_clusters", "query_expansion", "prior_neighbors", "prior_max_distance_m",
               "prior_max_heading_diff_deg", "retrieval_with_priors", "seed"),
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
     "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
-    "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion"),
+    "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
+                "abs_pose_min_num_inliers", "self_calibrate"),
 }  # fmt: skip
 
 
@@ -84,23 +85,39 @@ def _readable_images(site: Site) -> tuple[list[str], list[str], dict[str, tuple[
     return readable, unreadable, sizes
 
 
-def camera_specs(site: Site, names: list[str], sizes: Mapping[str, tuple[int, int]],
-                 conf: SfmConfig) -> dict[str, colmap.CameraSpec]:  # fmt: skip
-    """Known intrinsics per image name, from the reference JSON when the settings allow it and its
-    size matches the image."""
-    if conf.intrinsics == "estimate":
-        return {}
-    specs = {}
+def _exif_camera(path: Path) -> tuple:
+    """(make, model, focal length mm, focal length 35 mm) from EXIF, None where absent."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            exif = im.getexif()
+            sub = exif.get_ifd(0x8769)
+    except OSError:
+        return (None, None, None, None)
+    focal = sub.get(37386)
+    return (exif.get(271), exif.get(272), float(focal) if focal is not None else None, sub.get(41989))
+
+
+def camera_groups(site: Site, names: list[str], sizes: Mapping[str, tuple[int, int]],
+                  conf: SfmConfig) -> list[tuple[colmap.CameraSpec | None, list[str]]]:  # fmt: skip
+    """Images sharing a COLMAP camera: by known intrinsics from the reference JSON (when the settings
+    allow it and its size matches the image), else by image size and EXIF camera and focal length."""
+    groups: dict[tuple, list[str]] = {}
+    specs: dict[tuple, colmap.CameraSpec | None] = {}
     for name in names:
         stem = Path(name).stem
-        ref = site.reference_paths.get(stem)
+        ref = site.reference_paths.get(stem) if conf.intrinsics != "estimate" else None
         k = read_metadata(ref).intrinsics if ref is not None else None
-        if k is None or (k.width, k.height) not in ((None, None), sizes[name]):
-            if conf.intrinsics == "reference":
-                raise SatsfmError(f"{name}: no usable intrinsics in reference/ (--intrinsics reference)")
-            continue
-        specs[name] = colmap.CameraSpec.from_wriva(k)
-    return specs
+        if k is not None and (k.width, k.height) not in ((None, None), sizes[name]):
+            k = None
+        if k is None and conf.intrinsics == "reference":
+            raise SatsfmError(f"{name}: no usable intrinsics in reference/ (--intrinsics reference)")
+        spec = colmap.CameraSpec.from_wriva(k) if k is not None else None
+        key = ("known", spec) if spec is not None else ("estimated", sizes[name], _exif_camera(site.image_dir / name))
+        groups.setdefault(key, []).append(name)
+        specs[key] = spec
+    return [(specs[key], group) for key, group in groups.items()]
 
 
 def read_priors(path: str | Path) -> dict[str, PosePrior]:
@@ -166,11 +183,11 @@ def run(
 
     with colmap.colmap_log_to(sfm_dir / "logs"):
         t0 = time.perf_counter()
+        groups = camera_groups(site, names, sizes, conf)
         if not steps.is_done("features"):
             database.unlink(missing_ok=True)
-            specs = camera_specs(site, names, sizes, conf)
             with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
-                colmap.extract_features(database, site.image_dir, names, specs, conf, bar.update)
+                colmap.extract_features(database, site.image_dir, groups, conf, bar.update)
             steps.mark("features")
         timings["features_s"] = time.perf_counter() - t0
         progress.update()
@@ -207,7 +224,14 @@ def run(
 
         t0 = time.perf_counter()
         if not steps.is_done("mapping"):
-            _map(database, site, sfm_dir, conf, len(names))
+            _map(
+                database,
+                site,
+                sfm_dir,
+                conf,
+                len(names),
+                calibrate=conf.self_calibrate and any(spec is None for spec, _ in groups),
+            )
             steps.mark("mapping")
         timings["mapping_s"] = time.perf_counter() - t0
         progress.update()
@@ -244,7 +268,7 @@ def select_pairs(database: Path, names: list[str], conf: SfmConfig, priors: Mapp
         descriptors = colmap.read_descriptors(database)
         vlad = Vlad(conf.vlad_clusters)
         vlad.fit([descriptors[n] for n in names], np.random.default_rng([conf.seed, 1]))
-        global_desc = np.stack([vlad.encode(descriptors[n]) for n in names])
+        global_desc = query_expansion(np.stack([vlad.encode(descriptors[n]) for n in names]), conf.query_expansion)
         retrieval = pairs_from_retrieval(names, top_k_similar(global_desc, k))
     if not priors:
         return retrieval
@@ -269,12 +293,23 @@ def _submodel_dirs(sfm_dir: Path) -> list[Path]:
     return sorted(dirs, key=lambda d: int(d.name))
 
 
-def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int) -> None:
+def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool) -> None:
     for d in sfm_dir.iterdir():
         if d.is_dir() and (d.name.isdigit() or d.name == "mapper"):
             shutil.rmtree(d)
-    with tqdm(total=num_images, desc="sfm mapping", unit="img", leave=False, disable=None) as bar:
-        recs = colmap.incremental_mapping(database, site.image_dir, sfm_dir / "mapper", conf, lambda: bar.update())
+    passes = 2 if calibrate else 1
+    for k in range(passes):
+        shutil.rmtree(sfm_dir / "mapper", ignore_errors=True)
+        desc = "sfm mapping" + (f" (pass {k + 1}/{passes})" if passes > 1 else "")
+        with tqdm(total=num_images, desc=desc, unit="img", leave=False, disable=None) as bar:
+            recs = colmap.incremental_mapping(database, site.image_dir, sfm_dir / "mapper", conf, lambda: bar.update())
+        largest = max(recs.values(), key=lambda r: r.num_reg_images(), default=None)
+        if k + 1 < passes:
+            if largest is None or largest.num_reg_images() < 5:
+                break  # too little to calibrate on: keep the first pass
+            for camera_id, params in colmap.self_calibrate(database, largest).items():
+                log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
+                         ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
     ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
     for k, rec in enumerate(ordered_recs):
         write_submodel(rec, k, sfm_dir / str(k))

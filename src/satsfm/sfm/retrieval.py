@@ -26,7 +26,7 @@ class GlobalDescriptor(Protocol):
 class Vlad:
     """VLAD over float local descriptors ``(N, D)`` with a codebook of ``n_clusters`` words."""
 
-    def __init__(self, n_clusters: int = 64, max_training_descriptors: int = 50_000):
+    def __init__(self, n_clusters: int = 64, max_training_descriptors: int = 100_000):
         self.n_clusters = n_clusters
         self.max_training_descriptors = max_training_descriptors
         self.centroids: np.ndarray | None = None
@@ -63,6 +63,17 @@ def _nearest(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     """Index of the nearest centroid of each point, by the expanded squared distance (memory light)."""
     d2 = (points**2).sum(1)[:, None] - 2.0 * points @ centroids.T + (centroids**2).sum(1)[None]
     return np.argmin(d2, axis=1)
+
+
+def query_expansion(descriptors: np.ndarray, n: int) -> np.ndarray:
+    """Average query expansion (Chum et al. 2007): each L2-normalised row replaced by the normalised mean of
+    itself and its ``n`` most similar rows, so images linked through a common neighbour come closer."""
+    if n < 1 or len(descriptors) < 2:
+        return descriptors
+    sim = descriptors @ descriptors.T
+    nearest = np.argsort(-sim, axis=1, kind="stable")[:, : n + 1]  # includes the row itself
+    expanded = descriptors[nearest].mean(axis=1)
+    return expanded / np.maximum(np.linalg.norm(expanded, axis=1, keepdims=True), 1e-12)
 
 
 def top_k_similar(descriptors: np.ndarray, k: int) -> list[list[int]]:

@@ -1,0 +1,1 @@
+"""Consensus of a submodel with its images' cross-view hypotheses (KDE, PIPELINE section 5)."""

@@ -1,0 +1,249 @@
+"""KDE consensus of one levelled SfM submodel with its images' cross-view hypotheses.
+
+The submodel is levelled (``satsfm.sfm.submodel``): image i has a 2-D centre ``q_i`` (model units) and a
+yaw ``alpha_i`` (clockwise from the levelled +y). Hypothesis k of image i is an ENU position ``p_ik`` and
+a true heading ``h_ik``. The submodel lands in ENU by a 4-DoF similarity ``p = s R(phi) q + t``, ``R(phi)``
+turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE section 5):
+
+1. rotation: every hypothesis votes ``phi_ik = h_ik - alpha_i``; the mode of a wrapped-Gaussian KDE
+   on a 0.5 deg grid is ``phi*``;
+2. scale: hypotheses agreeing with ``phi*`` (within 3 bandwidths) pair up across images, each pair
+   voting ``s = |p_ik - p_jl| / |q_i - q_j|`` (a seeded sample of at most ``max_scale_pairs``; centres
+   closer than 5% of the model's spread skipped); the KDE mode over ``log s`` is ``s*``;
+3. origin (the paper's ``H_i``): ``t_ik = p_ik - s* R(phi*) q_i``; the mode of a 2-D KDE (binned on a
+   grid, then mean shift on the votes) is ``O``; each image's hypothesis nearest ``O`` within ``delta``
+   is its inlier;
+4. refine: least-squares 2-D similarity on the inliers, inliers re-chosen by their residual to it,
+   a few times;
+5. confidence: ``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2) / N`` after the refinement, about the
+   fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
+   ``min_inliers`` inliers) the submodel is unreliable.
+
+Pure numpy; every random choice takes the config's seed; a result that cannot be estimated says why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from satsfm.geo.angles import wrap_deg
+from satsfm.geo.similarity import fit_similarity
+
+
+@dataclass(frozen=True)
+class ConsensusConfig:
+    rotation_bandwidth_deg: float = 5.0
+    log_scale_bandwidth: float = 0.03
+    origin_bandwidth_m: float = 3.0
+    inlier_delta_m: float = 10.0
+    """A hypothesis within this of the consensus (or of the refined fit) is an inlier."""
+    min_confidence: float = 0.25
+    min_inliers: int = 3
+    max_scale_pairs: int = 20000
+    refine_iterations: int = 3
+    rank_weight_decay: float = 0.8
+    """Hypothesis k (0 = top-1) votes with weight ``decay ** k``."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """Per image (rows) up to K hypotheses (columns); missing ones are NaN."""
+
+    east_north_m: np.ndarray  # (N, K, 2)
+    heading_deg: np.ndarray  # (N, K)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heading_deg.shape
+
+
+@dataclass(frozen=True)
+class Similarity2d:
+    """``enu = scale * R_cw(yaw_deg) @ level + translation``; headings are ``yaw_level + yaw_deg``."""
+
+    scale: float
+    yaw_deg: float
+    translation: np.ndarray
+
+    def rotation(self) -> np.ndarray:
+        return rot_cw(self.yaw_deg)
+
+    def apply(self, xy_level: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(xy_level) @ self.rotation().T + self.translation
+
+    def heading_deg(self, yaw_level_deg: np.ndarray) -> np.ndarray:
+        return wrap_deg(np.asarray(yaw_level_deg) + self.yaw_deg)
+
+
+@dataclass(frozen=True)
+class ConsensusResult:
+    similarity: Similarity2d | None
+    """None when it could not be estimated (``reason`` says why)."""
+    inlier_hypothesis: np.ndarray  # (N,) index of each image's inlier hypothesis, -1 for outliers
+    confidence: float
+    reliable: bool
+    reason: str
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def inliers(self) -> np.ndarray:
+        return self.inlier_hypothesis >= 0
+
+
+def rot_cw(angle_deg: float) -> np.ndarray:
+    """2-D rotation turning vectors clockwise (east of north) by ``angle_deg``."""
+    a = np.radians(angle_deg)
+    return np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+
+
+def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
+    return ConsensusResult(None, np.full(n, -1), 0.0, False, reason, diagnostics)
+
+
+def _circular_mode_deg(angles_deg: np.ndarray, weights: np.ndarray, bandwidth_deg: float) -> tuple[float, float]:
+    """Mode of a wrapped-Gaussian KDE on a 0.5 deg grid, and its density relative to the total weight."""
+    grid = np.arange(-180.0, 180.0, 0.5)
+    bins = np.round((wrap_deg(angles_deg) + 180.0) / 0.5).astype(int) % len(grid)
+    hist = np.bincount(bins, weights=weights, minlength=len(grid))
+    offsets = np.arange(-len(grid) // 2, len(grid) // 2) * 0.5
+    kernel = np.exp(-0.5 * (offsets / bandwidth_deg) ** 2)
+    density = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(np.fft.ifftshift(kernel))))
+    k = int(np.argmax(density))
+    return float(grid[k]), float(density[k] / max(weights.sum(), 1e-12))
+
+
+def _linear_mode(values: np.ndarray, weights: np.ndarray, bandwidth: float) -> float:
+    """Mode of a 1-D Gaussian KDE, on a grid of bandwidth / 4 over the values' range."""
+    lo, hi = values.min() - 3 * bandwidth, values.max() + 3 * bandwidth
+    step = bandwidth / 4
+    edges = np.arange(lo, hi + step, step)
+    hist, _ = np.histogram(values, bins=edges, weights=weights)
+    x = np.arange(-12, 13) * step
+    density = np.convolve(hist, np.exp(-0.5 * (x / bandwidth) ** 2), mode="same")
+    return float(0.5 * (edges[:-1] + edges[1:])[int(np.argmax(density))])
+
+
+def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float) -> np.ndarray:
+    """2-D KDE mode: the densest cell of a binned KDE (cells of bandwidth / 2), then mean shift."""
+    step = bandwidth / 2
+    lo = votes.min(axis=0) - 3 * bandwidth
+    cells = np.floor((votes - lo) / step).astype(int)
+    shape = cells.max(axis=0) + int(np.ceil(6 * bandwidth / step)) + 1
+    if np.prod(shape) > 4_000_000:  # a huge spread: coarser cells keep the grid small
+        step = float(np.sqrt(np.prod(shape) / 4_000_000)) * step
+        cells = np.floor((votes - lo) / step).astype(int)
+        shape = cells.max(axis=0) + 7
+    grid = np.zeros(tuple(shape))
+    np.add.at(grid, (cells[:, 0], cells[:, 1]), weights)
+    radius = int(np.ceil(3 * bandwidth / step))
+    x = np.arange(-radius, radius + 1) * step
+    g = np.exp(-0.5 * (x / bandwidth) ** 2)
+    density = np.apply_along_axis(lambda r: np.convolve(r, g, mode="same"), 0, grid)
+    density = np.apply_along_axis(lambda r: np.convolve(r, g, mode="same"), 1, density)
+    i, j = np.unravel_index(int(np.argmax(density)), density.shape)
+    mode = lo + (np.array([i, j]) + 0.5) * step
+    for _ in range(20):  # mean shift from the densest cell
+        k = weights * np.exp(-0.5 * ((votes - mode) ** 2).sum(axis=1) / bandwidth**2)
+        if k.sum() <= 0:
+            break
+        new = (k[:, None] * votes).sum(axis=0) / k.sum()
+        if np.hypot(*(new - mode)) < 1e-3 * bandwidth:
+            mode = new
+            break
+        mode = new
+    return mode
+
+
+def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusConfig) -> Similarity2d:
+    """Least-squares 4-DoF similarity from inlier positions, with the yaw combined (by inverse variance)
+    with the inliers' heading votes: on a nearly straight walk positions pin the yaw poorly, headings do."""
+    fit = fit_similarity(q, p)
+    yaw_positions = float(np.degrees(np.arctan2(fit.rotation[0, 1], fit.rotation[0, 0])))
+    yaw_headings = float(np.degrees(np.angle(np.exp(1j * np.radians(phi_deg)).mean())))
+    spread_m = fit.scale * float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    var_positions = np.degrees(conf.origin_bandwidth_m / max(spread_m, 1e-9)) ** 2 / len(q)
+    var_headings = conf.rotation_bandwidth_deg**2 / len(q)
+    w = var_headings / (var_positions + var_headings)
+    yaw = yaw_headings + w * float(wrap_deg(yaw_positions - yaw_headings))
+    translation = p.mean(axis=0) - fit.scale * rot_cw(yaw) @ q.mean(axis=0)
+    return Similarity2d(fit.scale, yaw, translation)
+
+
+def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
+              conf: ConsensusConfig | None = None) -> ConsensusResult:  # fmt: skip
+    """The submodel's similarity to ENU by KDE consensus of its hypotheses (see the module docstring)."""
+    conf = conf or ConsensusConfig()
+    q = np.asarray(xy_level, float)
+    alpha = np.asarray(yaw_level_deg, float)
+    p, h = np.asarray(hyps.east_north_m, float), np.asarray(hyps.heading_deg, float)
+    n, k = h.shape
+    valid = np.isfinite(p).all(axis=-1) & np.isfinite(h) & np.isfinite(q).all(axis=-1)[:, None]
+    valid &= np.isfinite(alpha)[:, None]
+    weights = np.where(valid, conf.rank_weight_decay ** np.arange(k)[None, :], 0.0)
+    images_with_votes = int(valid.any(axis=1).sum())
+    if images_with_votes < conf.min_inliers:
+        return _failed(n, f"only {images_with_votes} image(s) with finite hypotheses and poses")
+
+    # 1. rotation
+    phi = wrap_deg(np.where(valid, h - alpha[:, None], 0.0))
+    phi_star, rotation_density = _circular_mode_deg(phi[valid], weights[valid], conf.rotation_bandwidth_deg)
+    agree = valid & (np.abs(wrap_deg(phi - phi_star)) <= 3 * conf.rotation_bandwidth_deg)
+
+    # 2. scale
+    rows, cols = np.nonzero(agree)
+    spread = float(np.sqrt(((q[np.isfinite(q).all(axis=1)] - np.nanmean(q, axis=0)) ** 2).sum(axis=1).mean()))
+    if len(rows) < 2 or spread <= 0:
+        return _failed(n, "no two images agree on the rotation, or all camera centres coincide",
+                       rotation_deg=phi_star)  # fmt: skip
+    rng = np.random.default_rng(conf.seed)
+    a, b = np.triu_indices(len(rows), 1)
+    if len(a) > conf.max_scale_pairs:
+        pick = rng.choice(len(a), conf.max_scale_pairs, replace=False)
+        a, b = a[pick], b[pick]
+    keep = rows[a] != rows[b]
+    a, b = a[keep], b[keep]
+    dq = np.linalg.norm(q[rows[a]] - q[rows[b]], axis=1)
+    dp = np.linalg.norm(p[rows[a], cols[a]] - p[rows[b], cols[b]], axis=1)
+    ok = (dq > 0.05 * spread) & (dp > 0)
+    if ok.sum() < 1:
+        return _failed(n, "no image pair fixes the scale (centres coincide or hypotheses are identical)",
+                       rotation_deg=phi_star)  # fmt: skip
+    log_s = np.log(dp[ok] / dq[ok])
+    pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok]
+    s_star = float(np.exp(_linear_mode(log_s, pair_w, conf.log_scale_bandwidth)))
+
+    # 3. origin
+    rot = rot_cw(phi_star)
+    t = p - s_star * (q @ rot.T)[:, None, :]
+    origin = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
+    dist = np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf)
+    chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
+
+    # 4. refine on the inliers
+    sim = Similarity2d(s_star, phi_star, origin)
+    for _ in range(conf.refine_iterations):
+        idx = np.nonzero(chosen >= 0)[0]
+        if len(idx) < conf.min_inliers:
+            break
+        sim = _refit(q[idx], p[idx, chosen[idx]], h[idx, chosen[idx]] - alpha[idx], conf)
+        residual = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
+        turn = np.where(valid, np.abs(wrap_deg(h - sim.heading_deg(alpha)[:, None])), np.inf)
+        residual[turn > 3 * conf.rotation_bandwidth_deg] = np.inf
+        chosen = np.where(residual.min(axis=1) <= conf.inlier_delta_m, residual.argmin(axis=1), -1)
+
+    # 5. confidence at the refined consensus
+    residual = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
+    support = np.where(valid, weights * np.exp(-0.5 * (residual / conf.origin_bandwidth_m) ** 2), 0.0)
+    confidence = float(support.max(axis=1).sum() / n)
+    n_inliers = int((chosen >= 0).sum())
+    reliable = confidence >= conf.min_confidence and n_inliers >= conf.min_inliers
+    reason = "ok" if reliable else (
+        f"unreliable: confidence {confidence:.2f} < {conf.min_confidence}" if confidence < conf.min_confidence
+        else f"unreliable: {n_inliers} inliers < {conf.min_inliers}")  # fmt: skip
+    diagnostics = {"rotation_vote_deg": phi_star, "rotation_density": rotation_density, "scale_vote": s_star,
+                   "origin_vote": origin.tolist(), "n_inliers": n_inliers, "inlier_fraction": n_inliers / n,
+                   "n_scale_pairs": int(ok.sum())}  # fmt: skip
+    return ConsensusResult(sim, chosen, confidence, reliable, reason, diagnostics)

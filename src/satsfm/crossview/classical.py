@@ -1,0 +1,300 @@
+"""The ``classical`` backend: training-free ground-to-satellite matching by masked NCC of a BEV.
+
+Per image (crossview_methods.md sections 2d and 6.3):
+
+1. BEV: inverse perspective mapping of the gray image onto the ground plane (intrinsics, camera
+   height, pitch and roll from SfM gravity when known, else each of a few candidate pitches), masked
+   to the cells inside the image and within range; zero mean, unit variance inside the mask.
+2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
+   correlated with the satellite over all translations by FFT (masked NCC, Padfield 2012): with the
+   template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) / sqrt(((S^2 * M)(t) -
+   (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster and resolution.
+3. Coarse retrieval: the sweep at a reduced resolution over the whole raster, each 70 m cell ranked by
+   its best NCC; the top-K cells with distinct peaks go on.
+4. Fine: in each retrieved cell, the sweep at full resolution around the coarse heading, then a
+   finer heading step, and a parabola through the peak's neighbours for the sub-pixel position.
+
+Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
+``(peak - runner_up) / peak``, clipped to [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.fft as sfft
+
+from satsfm.crossview.backends import Query, SearchArea, register
+from satsfm.crossview.bev import BevGrid, ground_mask, ground_to_bev
+from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.geo.raster import GeoRaster
+
+NAME = "classical"
+
+
+@dataclass(frozen=True)
+class _Spectra:
+    """An overhead image padded by the template radius (reflected), with the FFTs of it and its square."""
+
+    gray: np.ndarray  # padded
+    pad: int
+    shape_fft: tuple[int, int]
+    f_s: np.ndarray
+    f_s2: np.ndarray
+
+    @classmethod
+    def of(cls, gray: np.ndarray, pad: int) -> _Spectra:
+        g = cv2.copyMakeBorder(gray.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT).astype(np.float64)
+        size = 2 * pad + 1
+        shape = (sfft.next_fast_len(g.shape[0] + size, real=True), sfft.next_fast_len(g.shape[1] + size, real=True))
+        return cls(g, pad, shape, sfft.rfft2(g, shape), sfft.rfft2(g * g, shape))
+
+    def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Masked NCC with the template centred on every pixel of the unpadded image ``(H, W)``."""
+        h, w = self.gray.shape[0] - 2 * self.pad, self.gray.shape[1] - 2 * self.pad
+        m = mask.astype(np.float64)
+        n = m.sum()
+        t = np.where(mask, template - (template * m).sum() / max(n, 1.0), 0.0)
+        energy = (t * t).sum()
+        if n < 50 or energy <= 0:
+            return np.full((h, w), -1.0)
+        size = template.shape[0]
+        f_t = sfft.rfft2(t[::-1, ::-1], self.shape_fft)  # correlation = convolution with the flipped kernel
+        f_m = sfft.rfft2(m[::-1, ::-1], self.shape_fft)
+        sl = (slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w))
+        st = sfft.irfft2(self.f_s * f_t, self.shape_fft)[sl]
+        sm = sfft.irfft2(self.f_s * f_m, self.shape_fft)[sl]
+        s2m = sfft.irfft2(self.f_s2 * f_m, self.shape_fft)[sl]
+        var = np.maximum(s2m - sm * sm / n, 1e-3 * n)
+        return st / np.sqrt(var * energy)
+
+
+@dataclass(frozen=True)
+class _Satellite:
+    """One raster resampled to a resolution, its spectra, and the ENU <-> pixel affine maps."""
+
+    spectra: _Spectra
+    px_from_enu: np.ndarray  # 2x3: (col, row), pixel centres at integers, from (east, north)
+    enu_from_px: np.ndarray  # 2x3
+    scale: float  # resampled px per raster px
+    resolution_m: float
+
+    @property
+    def up_azimuth_deg(self) -> float:
+        """True azimuth of the pixel grid's up (minus rows): templates are turned by headings relative to it
+        (a UTM raster's grid north is the meridian convergence off true north)."""
+        east, north = -self.enu_from_px[:, 1]
+        return float(np.degrees(np.arctan2(east, north)))
+
+
+def _affine_px_from_enu(raster: GeoRaster, area: SearchArea, scale: float) -> np.ndarray:
+    """A 2x3 affine fit of ENU -> pixel-centre coordinates (at ``scale`` px per raster px) through a
+    5x5 grid of points: exact for a site-sized raster up to the projection's curvature (mm here)."""
+    cols, rows = np.meshgrid(np.linspace(0, raster.width, 5), np.linspace(0, raster.height, 5))
+    enu = raster.enu_from_pixel(area.frame, cols.ravel(), rows.ravel())
+    a = np.column_stack([enu, np.ones(len(enu))])
+    target = np.column_stack([cols.ravel(), rows.ravel()]) * scale - 0.5
+    sol, *_ = np.linalg.lstsq(a, target, rcond=None)
+    return sol.T
+
+
+def _subpixel(ncc: np.ndarray, r: int, c: int) -> tuple[float, float]:
+    """Parabola vertex through the peak and its neighbours along rows and columns."""
+
+    def vertex(a: float, b: float, d: float) -> float:
+        den = a - 2 * b + d
+        return float(np.clip(0.5 * (a - d) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+    dr = vertex(ncc[r - 1, c], ncc[r, c], ncc[r + 1, c]) if 0 < r < ncc.shape[0] - 1 else 0.0
+    dc = vertex(ncc[r, c - 1], ncc[r, c], ncc[r, c + 1]) if 0 < c < ncc.shape[1] - 1 else 0.0
+    return r + dr, c + dc
+
+
+@dataclass(frozen=True)
+class _Peak:
+    score: float
+    east_m: float
+    north_m: float
+    heading_deg: float
+    pitch_deg: float
+    raster_index: int
+
+
+@register(NAME)
+class ClassicalBackend:
+    name = NAME
+
+    def __init__(self, *, top_k: int = 5, seed: int = 0, camera_height_m: float = 1.6, near_m: float = 3.0,
+                 far_m: float = 24.0, half_width_m: float = 16.0, coarse_resolution_m: float = 1.0,
+                 heading_step_deg: float = 5.0, pitch_candidates_deg: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0),
+                 default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0, fine_radius_m: float = 4.0,
+                 **_ignored) -> None:  # fmt: skip
+        self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
+        self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
+        self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg
+        self.pitch_candidates_deg, self.default_hfov_deg = tuple(pitch_candidates_deg), default_hfov_deg
+        self.min_peak_separation_m, self.fine_radius_m = min_peak_separation_m, fine_radius_m
+        self._satellites: dict[tuple[int, float], _Satellite] = {}
+
+    def settings(self) -> dict:
+        return {"top_k": self.top_k, "camera_height_m": self.camera_height_m, "near_m": self.near_m,
+                "far_m": self.far_m, "half_width_m": self.half_width_m,
+                "coarse_resolution_m": self.coarse_resolution_m, "heading_step_deg": self.heading_step_deg,
+                "pitch_candidates_deg": list(self.pitch_candidates_deg), "default_hfov_deg": self.default_hfov_deg,
+                "min_peak_separation_m": self.min_peak_separation_m, "fine_radius_m": self.fine_radius_m}  # fmt: skip
+
+    def _radius_px(self, resolution_m: float) -> int:
+        return int(np.ceil(self.far_m / resolution_m))
+
+    def _satellite(self, area: SearchArea, raster_index: int, resolution_m: float) -> _Satellite:
+        key = (raster_index, resolution_m)
+        if key not in self._satellites:
+            raster = area.rasters[raster_index]
+            gray = cv2.cvtColor(raster.read_rgb(), cv2.COLOR_RGB2GRAY).astype(np.float32)
+            scale = float(np.mean(raster.gsd_m)) / resolution_m
+            if abs(scale - 1.0) > 1e-6:
+                gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            px_from_enu = _affine_px_from_enu(raster, area, scale)
+            self._satellites[key] = _Satellite(_Spectra.of(gray, self._radius_px(resolution_m)), px_from_enu,
+                                               cv2.invertAffineTransform(px_from_enu), scale, resolution_m)  # fmt: skip
+        return self._satellites[key]
+
+    def _template(self, bev: np.ndarray, mask: np.ndarray, heading_deg: float,
+                  resolution_m: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """The BEV turned so that up is the pixel grid's up, ``heading_deg`` being relative to it:
+        ``(2r+1)^2`` px with the camera at the centre pixel."""
+        r = self._radius_px(resolution_m)
+        d = np.arange(-r, r + 1) * resolution_m
+        east, north = np.meshgrid(d, -d)  # row 0 is up
+        h = np.radians(heading_deg)
+        right = np.cos(h) * east - np.sin(h) * north
+        forward = np.sin(h) * east + np.cos(h) * north
+        col = ((right + self.half_width_m) / resolution_m - 0.5).astype(np.float32)
+        row = ((self.far_m - forward) / resolution_m - 0.5).astype(np.float32)
+        t = cv2.remap(bev, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        # a template cell counts only when all four BEV cells it interpolates are valid
+        m = cv2.remap(mask.astype(np.float32), col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.999
+        return t, m
+
+    def _bevs(self, gray: np.ndarray, ground: np.ndarray, K: np.ndarray, pitches: list[float], roll_deg: float,
+              resolution_m: float) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+        """Per pitch, the BEV and its mask: inside the image and on pixels that look like ground."""
+        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
+        out = []
+        for p in pitches:
+            bev, inside = ground_to_bev(gray, K, p, roll_deg, self.camera_height_m, grid)
+            on_ground, _ = ground_to_bev(ground.astype(np.float32), K, p, roll_deg, self.camera_height_m, grid)
+            out.append((bev, inside & (on_ground > 0.5)))
+        return out
+
+    def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float):
+        """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it."""
+        best = best_h = best_b = None
+        for b, (bev, mask) in enumerate(bevs):
+            for heading in headings:
+                ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
+                if best is None:
+                    best, best_h, best_b = np.full_like(ncc, -np.inf), np.zeros_like(ncc), np.zeros(ncc.shape, int)
+                better = ncc > best
+                best[better], best_h[better], best_b[better] = ncc[better], heading, b
+        return best, best_h, best_b
+
+    def _coarse_peaks(self, area: SearchArea, gray: np.ndarray, ground: np.ndarray, K: np.ndarray,
+                      pitches: list[float], roll_deg: float) -> list[_Peak]:  # fmt: skip
+        """Each cell's best placement at the coarse resolution, best first, one per distinct place."""
+        res = self.coarse_resolution_m
+        headings = np.arange(0.0, 360.0, self.heading_step_deg)
+        bevs = self._bevs(gray, ground, K, pitches, roll_deg, res)
+        peaks = []
+        for k in range(len(area.rasters)):
+            sat = self._satellite(area, k, res)
+            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res)
+            for cell in area.cells:
+                if cell.raster_index != k:
+                    continue
+                w = cell.window
+                r0, c0 = int(w.row_off * sat.scale), int(w.col_off * sat.scale)
+                r1 = min(best.shape[0], int(np.ceil((w.row_off + w.height) * sat.scale)))
+                c1 = min(best.shape[1], int(np.ceil((w.col_off + w.width) * sat.scale)))
+                if r1 <= r0 or c1 <= c0:
+                    continue
+                sub = best[r0:r1, c0:c1]
+                i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+                r, c = r0 + i, c0 + j
+                east, north = sat.enu_from_px @ [c, r, 1.0]
+                heading = float(best_h[r, c]) + sat.up_azimuth_deg
+                peaks.append(
+                    _Peak(float(best[r, c]), float(east), float(north), heading, pitches[int(best_b[r, c])], k)
+                )
+        peaks.sort(key=lambda p: -p.score)
+        distinct: list[_Peak] = []
+        for p in peaks:
+            if all(
+                np.hypot(p.east_m - q.east_m, p.north_m - q.north_m) >= self.min_peak_separation_m for q in distinct
+            ):
+                distinct.append(p)
+        return distinct
+
+    def _refine(self, area: SearchArea, gray: np.ndarray, ground: np.ndarray, K: np.ndarray, peak: _Peak,
+                roll_deg: float) -> _Peak:  # fmt: skip
+        """Full resolution around a coarse peak: heading +-step by 1 deg, then +-1 by 0.25 deg, sub-pixel."""
+        sat = self._satellite(area, peak.raster_index, float(np.mean(area.rasters[peak.raster_index].gsd_m)))
+        res = sat.resolution_m
+        col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
+        half = int(np.ceil((self.fine_radius_m + self.coarse_resolution_m) / res))
+        pad = sat.spectra.pad
+        full = sat.spectra.gray[pad:-pad, pad:-pad]
+        r0, c0 = max(0, int(round(row)) - half), max(0, int(round(col)) - half)
+        r1, c1 = min(full.shape[0], int(round(row)) + half + 1), min(full.shape[1], int(round(col)) + half + 1)
+        radius = self._radius_px(res)
+        crop = full[max(0, r0 - radius) : r1 + radius, max(0, c0 - radius) : c1 + radius]
+        spectra = _Spectra.of(crop, radius)
+        off_r, off_c = max(0, r0 - radius), max(0, c0 - radius)
+        bevs = self._bevs(gray, ground, K, [peak.pitch_deg], roll_deg, res)
+        heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
+        for step, span in ((1.0, self.heading_step_deg), (0.25, 1.0)):
+            headings = heading + np.arange(-span, span + step / 2, step)
+            best, best_h, _ = self._sweep(spectra, bevs, headings, res)
+            inner = np.full(best.shape, -np.inf)
+            inner[r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c] = best[
+                r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c
+            ]
+            i, j = np.unravel_index(int(np.argmax(inner)), inner.shape)
+            heading = float(best_h[i, j])
+        ri, ci = _subpixel(best, int(i), int(j))
+        east, north = sat.enu_from_px @ [ci + off_c, ri + off_r, 1.0]
+        return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, peak.pitch_deg,
+                     peak.raster_index)  # fmt: skip
+
+    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
+        image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR)
+        if image is None:
+            east_min, east_max, north_min, north_max = area.bounds_enu_m()
+            centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, "fallback")
+            return ImageHypotheses(query.stem, (centre,), 0.0, "fallback: image unreadable, site centre", 0.0)
+        notes = []
+        height, width = image.shape[:2]
+        k = query.intrinsics
+        if k is None:
+            f = width / 2 / np.tan(np.radians(self.default_hfov_deg) / 2)
+            K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+            notes.append(f"no intrinsics: assumed hfov {self.default_hfov_deg:g} deg")
+        else:
+            K = k.camera_matrix
+            if k.width and k.height and (k.width, k.height) != (width, height):
+                K = np.diag([width / k.width, height / k.height, 1.0]) @ K
+        if query.gravity_pitch_roll_deg is not None:
+            pitches, roll = [query.gravity_pitch_roll_deg[0]], query.gravity_pitch_roll_deg[1]
+        else:
+            pitches, roll = list(self.pitch_candidates_deg), 0.0
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        ground = ground_mask(image)
+        coarse = self._coarse_peaks(area, gray, ground, K, pitches, roll)[: self.top_k]
+        fine = sorted((self._refine(area, gray, ground, K, p, roll) for p in coarse), key=lambda p: -p.score)
+        hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
+        runner_up = fine[1].score if len(fine) > 1 else 0.0
+        confidence = float(np.clip((fine[0].score - runner_up) / max(fine[0].score, 1e-6), 0.0, 1.0))
+        status = "ok" if not notes else "; ".join(notes)
+        return ImageHypotheses(query.stem, hyps, pitch_deg=fine[0].pitch_deg, status=status, confidence=confidence)

@@ -1,0 +1,135 @@
+"""KDE consensus on hypothesis sets made from a known similarity and a stated noise model."""
+
+import numpy as np
+import pycolmap
+import pytest
+
+from satsfm.consensus.kde import ConsensusConfig, Hypotheses, Similarity2d, consensus, rot_cw
+from satsfm.geo.angles import wrap_deg
+from satsfm.geo.similarity import fit_similarity
+
+TRUTH = Similarity2d(scale=3.7, yaw_deg=63.0, translation=np.array([120.0, -40.0]))
+
+
+def _walk(n: int, rng: np.random.Generator, straight: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Levelled centres (model units) and yaws of a walk: a loop, or a nearly straight street."""
+    s = np.linspace(0, 1, n)
+    if straight:
+        q = np.stack([s * 30.0, 0.3 * np.sin(6 * s)], -1)
+    else:
+        q = np.stack([12 * np.cos(2 * np.pi * s), 9 * np.sin(2 * np.pi * s)], -1)
+    return q + rng.normal(0, 0.05, q.shape), rng.uniform(-180, 180, n)
+
+
+def _hypotheses(q, alpha, rng, *, k=5, p_true=0.6, p_doppel=0.0, recall=0.5, sigma_m=3.0, sigma_deg=5.0,
+                half_extent_m=200.0):  # fmt: skip
+    """Top-1: truth + noise with p_true, the look-alike place (truth turned 180 deg about (0, 80)) with
+    p_doppel, else uniform; when the top-1 is wrong the truth is at a lower rank with p = recall."""
+    n = len(q)
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
+    en = rng.uniform(-half_extent_m, half_extent_m, (n, k, 2)) + TRUTH.translation
+    hd = rng.uniform(-180, 180, (n, k))
+    kind = rng.uniform(size=n)
+    noisy_p = true_p + rng.normal(0, sigma_m, (n, 2))
+    noisy_h = true_h + rng.normal(0, sigma_deg, n)
+    is_true = kind < p_true
+    is_doppel = (kind >= p_true) & (kind < p_true + p_doppel)
+    en[is_true, 0], hd[is_true, 0] = noisy_p[is_true], noisy_h[is_true]
+    pivot = np.array([0.0, 80.0])
+    en[is_doppel, 0] = 2 * pivot - noisy_p[is_doppel]
+    hd[is_doppel, 0] = noisy_h[is_doppel] + 180.0
+    lower = ~is_true & (rng.uniform(size=n) < recall)
+    rank = rng.integers(1, k, n)
+    en[lower, rank[lower]], hd[lower, rank[lower]] = noisy_p[lower], noisy_h[lower]
+    return Hypotheses(en, wrap_deg(hd)), true_p, true_h
+
+
+def _errors(result, q, alpha, true_p, true_h):
+    est = result.similarity
+    pos = np.linalg.norm(est.apply(q) - true_p, axis=1)
+    head = np.abs(wrap_deg(est.heading_deg(alpha) - true_h))
+    return pos, head
+
+
+def test_recovers_the_similarity_through_40_percent_outliers():
+    rng = np.random.default_rng(0)
+    q, alpha = _walk(100, rng)
+    hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.6, recall=0.0)
+    result = consensus(q, alpha, hyps)
+    pos, head = _errors(result, q, alpha, true_p, true_h)
+    print(f"median {np.median(pos):.2f} m, max {pos.max():.2f} m, heading max {head.max():.2f} deg, "
+          f"scale {result.similarity.scale / TRUTH.scale:.4f}, confidence {result.confidence:.3f}, "
+          f"inliers {result.inliers.sum()}")  # fmt: skip
+    # the best any estimator can do: least squares on exactly the true top-1 hypotheses
+    true_top1 = np.linalg.norm(hyps.east_north_m[:, 0] - true_p, axis=1) < 15.0
+    oracle = fit_similarity(q[true_top1], hyps.east_north_m[true_top1, 0])
+    oracle_max = np.linalg.norm(oracle.apply(q) - true_p, axis=1).max()
+    print(f"oracle max {oracle_max:.2f} m")
+    assert result.reliable
+    assert np.median(pos) < 1.0 and pos.max() <= 1.1 * oracle_max and head.max() < 1.0
+    assert abs(result.similarity.scale / TRUTH.scale - 1) < 0.01
+    inliers = np.nonzero(result.inliers)[0]
+    chosen = hyps.east_north_m[inliers, result.inlier_hypothesis[inliers]]
+    assert len(inliers) >= 50 and np.linalg.norm(chosen - true_p[inliers], axis=1).max() < 12.0  # no outlier chosen
+
+    outliers_only = Hypotheses(rng.uniform(-200, 200, (100, 5, 2)), rng.uniform(-180, 180, (100, 5)))
+    bad = consensus(q, alpha, outliers_only)
+    print(f"outliers only: confidence {bad.confidence:.3f}, {bad.reason}")
+    assert not bad.reliable and bad.confidence < result.confidence / 4
+
+
+def test_consensus_picks_the_true_place_over_a_coherent_look_alike():
+    """Top-1: 30% true, 40% at one look-alike place, 30% uniform; the truth in the top 5 for 90%."""
+    rng = np.random.default_rng(1)
+    q, alpha = _walk(100, rng)
+    hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.3, p_doppel=0.4, recall=6 / 7)
+    result = consensus(q, alpha, hyps)
+    pos, _ = _errors(result, q, alpha, true_p, true_h)
+    # the baseline: a robust Sim3 of the camera centres to the top-1 positions (pycolmap, 15 m)
+    options = pycolmap.RANSACOptions()
+    options.max_error = 15.0
+    options.random_seed = 0
+    # pycolmap's Sim3 RANSAC fails on exactly coplanar points: give both sides 1 cm of height noise
+    src = np.column_stack([q, rng.normal(0, 0.01, len(q))])
+    dst = np.column_stack([hyps.east_north_m[:, 0], rng.normal(0, 0.01, len(q))])
+    fit = pycolmap.estimate_sim3d_robust(src, dst, options)
+    base = np.linalg.norm((src @ fit["tgt_from_src"].matrix()[:, :3].T + fit["tgt_from_src"].matrix()[:, 3])[:, :2]
+                          - true_p, axis=1)  # fmt: skip
+    ours_p90, base_p90 = np.percentile(pos, 90), np.percentile(base, 90)
+    print(f"P90 ours {ours_p90:.2f} m, top-1 baseline {base_p90:.2f} m")
+    assert result.reliable
+    assert ours_p90 <= 0.5 * base_p90 and ours_p90 < 2.0
+
+
+def test_a_nearly_straight_walk_keeps_the_heading():
+    rng = np.random.default_rng(2)
+    q, alpha = _walk(40, rng, straight=True)
+    hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.8, recall=0.0)
+    result = consensus(q, alpha, hyps)
+    pos, head = _errors(result, q, alpha, true_p, true_h)
+    print(f"straight walk: median {np.median(pos):.2f} m, heading median {np.median(head):.2f} deg")
+    assert np.median(head) <= 1.0 and np.median(pos) < 1.5
+
+
+@pytest.mark.parametrize("case", ["two images", "coincident centres", "identical hypotheses", "nans"])
+def test_degenerate_input_gives_a_flagged_result(case):
+    rng = np.random.default_rng(3)
+    q, alpha = _walk(20, rng)
+    hyps, *_ = _hypotheses(q, alpha, rng)
+    if case == "two images":
+        q, alpha = q[:2], alpha[:2]
+        hyps = Hypotheses(hyps.east_north_m[:2], hyps.heading_deg[:2])
+    elif case == "coincident centres":
+        q = np.zeros_like(q)
+    elif case == "identical hypotheses":
+        hyps = Hypotheses(np.full_like(hyps.east_north_m, 5.0), np.full_like(hyps.heading_deg, 30.0))
+    else:
+        hyps = Hypotheses(np.full_like(hyps.east_north_m, np.nan), hyps.heading_deg)
+    result = consensus(q, alpha, hyps)
+    assert not result.reliable and result.reason != "ok"
+    assert len(result.inlier_hypothesis) == len(q)
+
+
+def test_rot_cw_turns_north_to_east():
+    assert np.allclose(rot_cw(90.0) @ [0.0, 1.0], [1.0, 0.0])
+    assert consensus.__doc__ and ConsensusConfig().inlier_delta_m == 10.0
