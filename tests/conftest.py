@@ -75,3 +75,13 @@ def write_site(
             ref_path.parent.mkdir(parents=True, exist_ok=True)
             ref_path.write_text(json.dumps(meta))
     return root
+
+
+@pytest.fixture(scope="session")
+def campus_walk(tmp_path_factory):
+    """A synthetic site: 14 images along 20% of the campus loop (about 2.4 m apart)."""
+    from satsfm.synthetic.config import SynthConfig
+    from satsfm.synthetic.generate import synthesize_site
+
+    conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11)
+    return synthesize_site(conf, tmp_path_factory.mktemp("sfm") / "synth-campus-walk")

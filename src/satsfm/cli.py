@@ -118,6 +118,17 @@ def _cmd_crossview(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_align(args: argparse.Namespace) -> int:
+    from satsfm.alignment.pipeline import run
+    from satsfm.alignment.split import AlignConfig
+
+    poses = run(args.out, AlignConfig(outlier_threshold_m=args.outlier_threshold))
+    aligned = sum(p.status == "aligned" for p in poses.values())
+    print(f"{len(poses)} images geo-localized ({aligned} aligned through SfM); submission in "
+          f"{Path(args.out) / 'submission'}")  # fmt: skip
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors, like every other satsfm error."""
 
@@ -191,6 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sim-topk-recall", type=float, default=0.5, help="P(true pose among the lower ranks | outlier)")
     g.add_argument("--sim-seed", type=int, default=0)
     p.set_defaults(func=_cmd_crossview)
+
+    p = sub.add_parser("align", help="consensus, alignment with splits and geo-referenced outputs of a run folder")
+    p.add_argument("out", type=Path, help="run folder holding sfm/ and crossview/")
+    p.add_argument("--outlier-threshold", type=float, default=15.0, help="horizontal outlier threshold, m (15)")
+    p.set_defaults(func=_cmd_align)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

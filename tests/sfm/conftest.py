@@ -4,19 +4,9 @@ from pathlib import Path
 
 import numpy as np
 import pycolmap
-import pytest
 
 from satsfm.geo.similarity import fit_similarity
 from satsfm.sfm.submodel import Submodel
-from satsfm.synthetic.config import SynthConfig
-from satsfm.synthetic.generate import synthesize_site
-
-
-@pytest.fixture(scope="session")
-def campus_walk(tmp_path_factory):
-    """14 images along 20% of the campus loop (about 2.4 m apart)."""
-    conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11)
-    return synthesize_site(conf, tmp_path_factory.mktemp("sfm") / "synth-campus-walk")
 
 
 def centre_errors(submodel: Submodel, record: dict) -> tuple[np.ndarray, float, float]:

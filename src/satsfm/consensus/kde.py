@@ -8,8 +8,9 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
 1. rotation: every hypothesis votes ``phi_ik = h_ik - alpha_i``; the mode of a wrapped-Gaussian KDE
    on a 0.5 deg grid is ``phi*``;
 2. scale: hypotheses agreeing with ``phi*`` (within 3 bandwidths) pair up across images, each pair
-   voting ``s = |p_ik - p_jl| / |q_i - q_j|`` (a seeded sample of at most ``max_scale_pairs``; centres
-   closer than 5% of the model's spread skipped); the KDE mode over ``log s`` is ``s*``;
+   voting ``s = |p_ik - p_jl| / |q_i - q_j|`` with a weight growing as the squared baseline ``|q_i - q_j|``
+   (a seeded sample of at most ``max_scale_pairs``; centres closer than 5% of the model's spread
+   skipped); the KDE mode over ``log s`` is ``s*``;
 3. origin (the paper's ``H_i``): ``t_ik = p_ik - s* R(phi*) q_i``; the mode of a 2-D KDE (binned on a
    grid, then mean shift on the votes) is ``O``; each image's hypothesis nearest ``O`` within ``delta``
    is its inlier;
@@ -212,7 +213,8 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         return _failed(n, "no image pair fixes the scale (centres coincide or hypotheses are identical)",
                        rotation_deg=phi_star)  # fmt: skip
     log_s = np.log(dp[ok] / dq[ok])
-    pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok]
+    # long baselines fix the scale best: a pair's vote counts with its squared baseline
+    pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok] * (dq[ok] / spread) ** 2
     s_star = float(np.exp(_linear_mode(log_s, pair_w, conf.log_scale_bandwidth)))
 
     # 3. origin

@@ -1,0 +1,80 @@
+"""Alignment of a levelled submodel to ENU with recursive splitting (PIPELINE section 6).
+
+The 4-DoF similarity comes from the KDE consensus (``satsfm.consensus.kde``). An image is an outlier
+when none of its hypotheses lies within ``outlier_threshold_m`` (15 m) of where the similarity puts it
+with a heading that agrees. When at least ``min_outliers_to_split`` (3) images are outliers, the submodel
+may hold two sub-scenes wrongly glued together (doppelgangers): its outliers become a new part, keeping
+their SfM poses, aligned recursively. A part whose own consensus is reliable gets its own similarity;
+otherwise its images stay with their parent's similarity, flagged as outliers. Every split is recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from satsfm.consensus.kde import ConsensusConfig, ConsensusResult, Hypotheses, Similarity2d, consensus
+from satsfm.geo.angles import wrap_deg
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    outlier_threshold_m: float = 15.0
+    min_outliers_to_split: int = 3
+    max_depth: int = 4
+    consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
+
+
+@dataclass(frozen=True)
+class AlignedPart:
+    """Images (indices into the submodel) sharing one similarity, or none when unreliable."""
+
+    path: str
+    """Where the part came from: ``"0"`` is the whole submodel, ``"0.1"`` the outliers split off it."""
+    images: np.ndarray
+    similarity: Similarity2d | None
+    confidence: float
+    reason: str
+    outlier: np.ndarray  # (len(images),) bool: no hypothesis agrees with the similarity
+    inherited: bool = False
+    """True when the images stay with the parent's similarity because their own part was unreliable."""
+
+
+def image_residuals_m(sim: Similarity2d, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
+                      max_turn_deg: float) -> np.ndarray:  # fmt: skip
+    """Per image, the distance from where ``sim`` puts it to its nearest hypothesis with a heading within
+    ``max_turn_deg`` of the one ``sim`` gives it (inf when there is none)."""
+    p, h = hyps.east_north_m, hyps.heading_deg
+    dist = np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1)
+    turn = np.abs(wrap_deg(h - sim.heading_deg(yaw_deg)[:, None]))
+    dist = np.where(np.isfinite(dist) & (turn <= max_turn_deg), dist, np.inf)
+    return dist.min(axis=1)
+
+
+def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
+                      path: str = "0", depth: int = 0) -> list[AlignedPart]:  # fmt: skip
+    """Align a levelled submodel, splitting off outliers recursively (see the module docstring)."""
+    conf = conf or AlignConfig()
+    images = np.arange(len(q))
+    result: ConsensusResult = consensus(q, yaw_deg, hyps, conf.consensus)
+    if not result.reliable:
+        return [AlignedPart(path, images, result.similarity if result.similarity else None, result.confidence,
+                            result.reason, np.ones(len(q), bool))]  # fmt: skip
+    sim = result.similarity
+    residual = image_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
+    outlier = residual > conf.outlier_threshold_m
+    if outlier.sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
+        return [AlignedPart(path, images, sim, result.confidence, "ok", outlier)]
+    keep = np.nonzero(~outlier)[0]
+    split = np.nonzero(outlier)[0]
+    parts = [AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))]
+    sub_hyps = Hypotheses(hyps.east_north_m[split], hyps.heading_deg[split])
+    for part in align_with_splits(q[split], yaw_deg[split], sub_hyps, conf, f"{path}.1", depth + 1):
+        members = split[part.images]
+        if part.similarity is not None and part.reason == "ok":
+            parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", part.outlier))
+        else:  # not a sub-scene of its own: keep the parent's similarity, flagged
+            parts.append(AlignedPart(part.path, members, sim, result.confidence, f"outliers of {path} ({part.reason})",
+                                     np.ones(len(members), bool), inherited=True))  # fmt: skip
+    return parts

@@ -1,0 +1,63 @@
+"""`satsfm align` end to end: real SfM on a synthetic walk, simulated cross-view hypotheses."""
+
+import json
+
+import pytest
+
+from satsfm import sfm
+from satsfm.alignment.pipeline import run
+from satsfm.cli import main
+from satsfm.crossview.pipeline import CrossviewConfig
+from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.errors import SatsfmError
+from satsfm.evaluation.cvgl import score_site
+from satsfm.io.submission import read_predictions
+
+
+@pytest.fixture(scope="module")
+def aligned_run(campus_walk, tmp_path_factory):
+    out = tmp_path_factory.mktemp("align-run")
+    sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8))
+    settings = {"outlier_rate": 0.3, "sigma_m": 3.0, "sigma_deg": 5.0, "topk_recall": 0.5}
+    crossview_run(campus_walk, out, CrossviewConfig(backend="simulated", seed=3, backend_settings=settings))
+    return out, run(out)
+
+
+def test_every_image_is_geo_localized_and_beats_its_cross_view_estimate(campus_walk, aligned_run):
+    out, poses = aligned_run
+    site = campus_walk.name
+    assert len(poses) == 14
+    largest = json.loads((out / "sfm" / "summary.json").read_text())["submodels"][0]
+    assert largest["num_images"] >= 10
+    assert sum(p.status == "aligned" for p in poses.values()) >= largest["num_images"]
+    # the rest: aligned too, or (a 3-image submodel cannot outvote 30% outliers) their cross-view top-1
+    assert all(p.status == "aligned" or p.status.startswith("crossview-fallback") for p in poses.values())
+    ours = score_site(campus_walk, out / "submission" / site)
+    crossview = score_site(campus_walk, out / "crossview" / "submission" / site)
+    baseline = score_site(campus_walk, out / "baseline" / "submission" / site)
+    print(f"median / P90 error: ours {ours.median_error_m:.2f} / {ours.p90_error_m:.2f} m, cross-view top-1 "
+          f"{crossview.median_error_m:.2f} / {crossview.p90_error_m:.2f} m, baseline {baseline.median_error_m:.2f} / "
+          f"{baseline.p90_error_m:.2f} m; heading median ours {ours.median_heading_error_deg:.2f} deg")  # fmt: skip
+    assert ours.n_scored == 14 and not ours.missing
+    assert ours.median_error_m < 2.0 and ours.p90_error_m < crossview.p90_error_m
+    assert ours.median_heading_error_deg < 5.0  # 8 inliers with 5 deg heading noise each: ~2 deg of yaw, plus pitch
+    preds = read_predictions(out / "submission" / site)
+    assert all(0.0 <= p.confidence <= 1.0 and p.pitch_deg is not None for p in preds.values())
+
+
+def test_outputs_are_written(aligned_run):
+    out, _ = aligned_run
+    cameras = json.loads((out / "export" / "cameras.geojson").read_text())
+    assert len(cameras["features"]) == 14
+    assert sum(f["properties"]["status"] == "aligned" for f in cameras["features"]) >= 10
+    summary = json.loads((out / "consensus" / "summary.json").read_text())
+    assert summary["submodels"][0]["reliable"]
+    alignment = json.loads((out / "aligned" / "alignment.json").read_text())
+    assert alignment["parts"][0]["similarity"]["scale"] > 0
+
+
+def test_missing_stages_give_one_line_errors(tmp_path, capsys):
+    with pytest.raises(SatsfmError, match="no sfm results"):
+        run(tmp_path)
+    assert main(["align", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().startswith("satsfm: error:")

@@ -1,0 +1,55 @@
+"""Recursive splitting of a submodel that glues two sub-scenes with a wrong relative transform."""
+
+import numpy as np
+
+from satsfm.alignment.split import align_with_splits
+from satsfm.consensus.kde import Hypotheses, Similarity2d
+from satsfm.geo.angles import wrap_deg
+
+TRUTH = Similarity2d(scale=2.0, yaw_deg=30.0, translation=np.array([50.0, 20.0]))
+
+
+def _scene(rng, n, offset):
+    s = np.linspace(0, 1, n)
+    return np.stack([offset[0] + 10 * s, offset[1] + 3 * np.sin(4 * s)], -1), rng.uniform(-180, 180, n)
+
+
+def test_glued_sub_scenes_are_split_and_both_aligned():
+    rng = np.random.default_rng(0)
+    q_a, yaw_a = _scene(rng, 60, (0.0, 0.0))
+    q_b, yaw_b = _scene(rng, 30, (40.0, 10.0))  # truly here (levelled units)
+    truth_q = np.concatenate([q_a, q_b])
+    yaw = np.concatenate([yaw_a, yaw_b])
+    # SfM glued B onto A wrongly: B turned by 180 deg about (5, 0) (a look-alike facade pair)
+    glued_b = 2 * np.array([5.0, 0.0]) - q_b
+    glued_yaw_b = yaw_b + 180.0
+    q = np.concatenate([q_a, glued_b])
+    yaw_model = np.concatenate([yaw_a, glued_yaw_b])
+    true_p = TRUTH.apply(truth_q)
+    true_h = TRUTH.heading_deg(yaw)
+    en = true_p[:, None, :] + rng.normal(0, 2.0, (90, 3, 2))
+    en[:, 1:] = rng.uniform(-150, 150, (90, 2, 2)) + TRUTH.translation  # ranks 2-3: uniform outliers
+    hd = wrap_deg(true_h[:, None] + rng.normal(0, 3.0, (90, 3)))
+    hd[:, 1:] = rng.uniform(-180, 180, (90, 2))
+    parts = align_with_splits(q, yaw_model, Hypotheses(en, hd))
+    assert [p.path for p in parts] == ["0", "0.1"]
+    assert set(parts[1].images) == set(range(60, 90)) and not parts[1].inherited
+    for part in parts:
+        est = part.similarity.apply(q[part.images])
+        error = np.linalg.norm(est - true_p[part.images], axis=1)
+        print(f"part {part.path}: {len(part.images)} images, median error {np.median(error):.2f} m")
+        assert np.median(error) <= 2.0
+
+
+def test_scattered_bad_hypotheses_stay_with_their_submodel_flagged():
+    rng = np.random.default_rng(1)
+    q, yaw = _scene(rng, 50, (0.0, 0.0))
+    true_p = TRUTH.apply(q)
+    en = true_p[:, None, :] + rng.normal(0, 2.0, (50, 1, 2))
+    hd = TRUTH.heading_deg(yaw)[:, None] + rng.normal(0, 3.0, (50, 1))
+    bad = rng.choice(50, 6, replace=False)
+    en[bad, 0] = rng.uniform(-300, 300, (6, 2))  # no agreeing hypothesis at all
+    parts = align_with_splits(q, yaw, Hypotheses(en, wrap_deg(hd)))
+    assert len(parts) == 2 and parts[1].inherited and parts[1].outlier.all()
+    assert set(parts[1].images) == set(bad)
+    assert parts[1].similarity is parts[0].similarity
