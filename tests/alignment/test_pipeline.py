@@ -1,7 +1,10 @@
 """`satsfm align` end to end: real SfM on a synthetic walk, simulated cross-view hypotheses."""
 
 import json
+from pathlib import Path
 
+import numpy as np
+import pycolmap
 import pytest
 
 from satsfm import sfm
@@ -46,7 +49,7 @@ def test_every_image_is_geo_localized_and_beats_its_cross_view_estimate(campus_w
 
 
 def test_outputs_are_written(aligned_run):
-    out, _ = aligned_run
+    out, poses = aligned_run
     cameras = json.loads((out / "export" / "cameras.geojson").read_text())
     assert len(cameras["features"]) == 14
     assert sum(f["properties"]["status"] == "aligned" for f in cameras["features"]) >= 10
@@ -54,6 +57,14 @@ def test_outputs_are_written(aligned_run):
     assert summary["submodels"][0]["reliable"]
     alignment = json.loads((out / "aligned" / "alignment.json").read_text())
     assert alignment["parts"][0]["similarity"]["scale"] > 0
+    merged = pycolmap.Reconstruction(out / "aligned" / "model")
+    aligned = {s for s, p in poses.items() if p.status == "aligned"}
+    assert {Path(merged.image(i).name).stem for i in merged.reg_image_ids()} == aligned
+    assert merged.num_points3D() > 100 and merged.compute_mean_reprojection_error() < 1.0
+    for i in merged.reg_image_ids():  # the merged cameras are where the submission says
+        pose = poses[Path(merged.image(i).name).stem]
+        assert np.allclose(merged.image(i).projection_center(), [pose.east_m, pose.north_m, pose.up_m], atol=1e-6)
+    assert (out / "export" / "points.ply").stat().st_size > 1000
 
 
 def test_missing_stages_give_one_line_errors(tmp_path, capsys):

@@ -78,6 +78,18 @@ def test_recovers_the_similarity_through_40_percent_outliers():
     assert not bad.reliable and bad.confidence < result.confidence / 4
 
 
+def _baseline_errors(q, hyps, true_p, rng):
+    """The top-1 baseline: pycolmap's robust Sim3 of the centres to the top-1 positions (15 m)."""
+    options = pycolmap.RANSACOptions()
+    options.max_error = 15.0
+    options.random_seed = 0
+    # pycolmap's Sim3 RANSAC fails on exactly coplanar points: give both sides 1 cm of height noise
+    src = np.column_stack([q, rng.normal(0, 0.01, len(q))])
+    dst = np.column_stack([hyps.east_north_m[:, 0], rng.normal(0, 0.01, len(q))])
+    m = pycolmap.estimate_sim3d_robust(src, dst, options)["tgt_from_src"].matrix()
+    return np.linalg.norm((src @ m[:, :3].T + m[:, 3])[:, :2] - true_p, axis=1)
+
+
 def test_consensus_picks_the_true_place_over_a_coherent_look_alike():
     """Top-1: 30% true, 40% at one look-alike place, 30% uniform; the truth in the top 5 for 90%."""
     rng = np.random.default_rng(1)
@@ -85,20 +97,20 @@ def test_consensus_picks_the_true_place_over_a_coherent_look_alike():
     hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.3, p_doppel=0.4, recall=6 / 7)
     result = consensus(q, alpha, hyps)
     pos, _ = _errors(result, q, alpha, true_p, true_h)
-    # the baseline: a robust Sim3 of the camera centres to the top-1 positions (pycolmap, 15 m)
-    options = pycolmap.RANSACOptions()
-    options.max_error = 15.0
-    options.random_seed = 0
-    # pycolmap's Sim3 RANSAC fails on exactly coplanar points: give both sides 1 cm of height noise
-    src = np.column_stack([q, rng.normal(0, 0.01, len(q))])
-    dst = np.column_stack([hyps.east_north_m[:, 0], rng.normal(0, 0.01, len(q))])
-    fit = pycolmap.estimate_sim3d_robust(src, dst, options)
-    base = np.linalg.norm((src @ fit["tgt_from_src"].matrix()[:, :3].T + fit["tgt_from_src"].matrix()[:, 3])[:, :2]
-                          - true_p, axis=1)  # fmt: skip
-    ours_p90, base_p90 = np.percentile(pos, 90), np.percentile(base, 90)
+    ours_p90, base_p90 = np.percentile(pos, 90), np.percentile(_baseline_errors(q, hyps, true_p, rng), 90)
     print(f"P90 ours {ours_p90:.2f} m, top-1 baseline {base_p90:.2f} m")
     assert result.reliable
     assert ours_p90 <= 0.5 * base_p90 and ours_p90 < 2.0
+
+
+def test_clean_case_is_no_worse_than_the_top1_baseline():
+    rng = np.random.default_rng(4)
+    q, alpha = _walk(100, rng)
+    hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.9, recall=0.0)
+    pos, _ = _errors(consensus(q, alpha, hyps), q, alpha, true_p, true_h)
+    ours_p90, base_p90 = np.percentile(pos, 90), np.percentile(_baseline_errors(q, hyps, true_p, rng), 90)
+    print(f"clean: P90 ours {ours_p90:.2f} m, top-1 baseline {base_p90:.2f} m")
+    assert ours_p90 <= 1.05 * base_p90
 
 
 def test_a_nearly_straight_walk_keeps_the_heading():

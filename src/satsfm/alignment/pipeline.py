@@ -2,7 +2,9 @@
 (``OUT/crossview/``) -> consensus, alignment with splits, geo-referenced poses for every image.
 
 Writes ``OUT/consensus/summary.json``, ``OUT/aligned/alignment.json`` (parts, similarities, splits),
-``OUT/submission/<site>/<stem>.json`` for every ground image, ``OUT/export/cameras.geojson``, and the
+``OUT/aligned/model/`` (one COLMAP model in ENU) with ``OUT/aligned/origin.json`` (its geodetic origin),
+``OUT/submission/<site>/<stem>.json`` for every ground image, ``OUT/export/cameras.geojson`` and
+``points.ply``, and the
 baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust Sim3, no KDE, no splits)
 in ``OUT/baseline/submission/<site>/``.
 
@@ -20,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.split import AlignConfig, AlignedPart, align_with_splits
 from satsfm.consensus.kde import Hypotheses, rot_cw
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
@@ -69,14 +72,16 @@ def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.n
     return sim.scale, rotation, np.array([sim.translation[0], sim.translation[1], up0])
 
 
-def _poses_of_submodel(sub: Submodel, parts: list[AlignedPart]) -> list[ImagePose]:
+def _poses_of_submodel(sub: Submodel, parts: list[AlignedPart]) -> tuple[list[ImagePose], list[PlacedPart]]:
     rec = pycolmap.Reconstruction(sub.path)
     by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
     z_level = np.array([im.z for im in sub.images])
-    poses = []
+    poses, placed = [], []
     for part in parts:
         scale, rotation, translation = _enu_from_level(part, z_level)
         enu_from_model = rotation @ sub.level_from_model
+        names = frozenset(sub.images[i].name for i in part.images)
+        placed.append(PlacedPart(rec, names, scale, enu_from_model, translation))
         for idx, is_outlier in zip(part.images, part.outlier, strict=True):
             image = sub.images[idx]
             colmap_image = by_name[image.name]
@@ -87,7 +92,7 @@ def _poses_of_submodel(sub: Submodel, parts: list[AlignedPart]) -> list[ImagePos
             east, north, up = (float(v) for v in centre)
             poses.append(ImagePose(Path(image.name).stem, east, north, up, cam_from_enu, confidence, status, sub.id,
                                    part.path))  # fmt: skip
-    return poses
+    return poses, placed
 
 
 def _fallback(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
@@ -164,6 +169,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     submodels = [read_submodel(out_dir / "sfm" / s["path"]) for s in sfm_summary["submodels"]]
 
     poses: dict[str, ImagePose] = {}
+    placed: list[PlacedPart] = []
     consensus_records, part_records = [], []
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
@@ -183,7 +189,9 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                     "translation_m": part.similarity.translation.tolist()},
             })  # fmt: skip
         reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or p.inherited)]
-        for pose in _poses_of_submodel(sub, reliable):
+        sub_poses, sub_placed = _poses_of_submodel(sub, reliable)
+        placed += sub_placed
+        for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
     for stem in sorted(hyps.images):
         if stem not in poses:
@@ -197,12 +205,19 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     write_json(out_dir / "aligned" / "alignment.json", {"config": settings, "parts": part_records, "splits": splits})
     _write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", _geojson(poses, hyps))
+    merged = merge_parts(placed)
+    model_dir = out_dir / "aligned" / "model"
+    model_dir.mkdir(parents=True, exist_ok=True)
+    merged.write(model_dir)
+    write_json(out_dir / "aligned" / "origin.json", {"frame": "ENU, metres", **hyps.frame.to_dict()})
+    merged.export_PLY(str(out_dir / "export" / "points.ply"))
     baseline = _baseline_poses(submodels, hyps, conf.outlier_threshold_m)
     for stem in hyps.images:
         baseline.setdefault(stem, _fallback(stem, hyps, "baseline could not align it"))
     _write_submission(out_dir / "baseline" / "submission" / site, baseline, hyps)
     counts = {s: sum(p.status.startswith(s) for p in poses.values()) for s in ("aligned", "crossview-fallback")}
-    log.info("align: %d images: %d aligned, %d cross-view fallback; %d submodel(s), %d unreliable, %d split(s) -> %s",
-             len(poses), counts["aligned"], counts["crossview-fallback"], len(submodels),
-             sum(not r["reliable"] for r in consensus_records), len(splits), out_dir / "submission" / site)  # fmt: skip
+    log.info("align: %d images: %d aligned, %d cross-view fallback; %d submodel(s), %d unreliable, %d split(s); "
+             "merged model %d images, %d points -> %s", len(poses), counts["aligned"], counts["crossview-fallback"],
+             len(submodels), sum(not r["reliable"] for r in consensus_records), len(splits), merged.num_reg_images(),
+             merged.num_points3D(), out_dir / "submission" / site)  # fmt: skip
     return poses
