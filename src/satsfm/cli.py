@@ -129,6 +129,24 @@ def _cmd_align(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from satsfm.crossview.pipeline import CrossviewConfig
+    from satsfm.run import RunConfig, run
+    from satsfm.sfm import SfmConfig
+
+    settings = {"outlier_rate": args.sim_outlier_rate} if args.backend == "simulated" else {}
+    conf = RunConfig(crossview=CrossviewConfig(backend=args.backend, top_k=args.top_k, backend_settings=settings),
+                     sfm=SfmConfig(num_threads=args.threads), priors_for_sfm=args.priors_for_sfm)  # fmt: skip
+    summary = run(args.site_dir, args.out, conf)
+    if "ours" in summary:
+        for name in ("ours", "baseline", "crossview"):
+            s = summary[name]
+            print(f"{name:>9}: median {s['median_error_m']:.2f} m, P90 {s['p90_error_m']:.2f} m, "
+                  f"within 5 m {100 * s['fraction_within_5m']:.0f}%")  # fmt: skip
+    print(f"results in {args.out} (submission: {Path(args.out) / 'submission'})")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors, like every other satsfm error."""
 
@@ -207,6 +225,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="run folder holding sfm/ and crossview/")
     p.add_argument("--outlier-threshold", type=float, default=15.0, help="horizontal outlier threshold, m (15)")
     p.set_defaults(func=_cmd_align)
+
+    p = sub.add_parser("run", help="every stage on a site: cross-view, SfM, consensus and alignment, scores")
+    p.add_argument("site_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="run folder (reruns resume stage by stage)")
+    p.add_argument("--backend", default="classical", help="cross-view backend: classical | simulated")
+    p.add_argument("--top-k", type=int, default=5, help="cross-view hypotheses per image (default 5)")
+    p.add_argument("--threads", type=int, default=2, help="COLMAP threads (default 2)")
+    p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
+    p.add_argument("--sim-outlier-rate", type=float, default=0.2, help="simulated backend: outlier rate")
+    p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

@@ -72,3 +72,15 @@ def test_missing_stages_give_one_line_errors(tmp_path, capsys):
         run(tmp_path)
     assert main(["align", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip().startswith("satsfm: error:")
+
+
+def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
+    argv = ["run", str(campus_walk), "--out", str(tmp_path), "--backend", "simulated", "--sim-outlier-rate", "0.3"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "ours: median" in out and "baseline: median" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["ours"]["median_error_m"] < 3.0
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["crossview"]["backend"] == "simulated" and config["sfm"]["num_neighbors"] == 40
+    assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14

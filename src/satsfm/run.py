@@ -1,0 +1,76 @@
+"""``satsfm run``: every stage in order on one site, resumable stage by stage.
+
+Cross-view hypotheses, SfM submodels (optionally with the hypotheses as pose priors: spatial pairs and
+geo pruning of doppelganger edges), consensus and alignment, then the challenge metric of our
+submission, the top-1 baseline and the cross-view estimate alone when the site has reference metadata.
+The resolved settings go to ``OUT/config.json``; each stage skips what it already finished.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from satsfm.alignment.pipeline import run as align_run
+from satsfm.alignment.split import AlignConfig
+from satsfm.crossview.hypotheses import HypothesisSet
+from satsfm.crossview.pipeline import CrossviewConfig
+from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.evaluation.cvgl import score_site
+from satsfm.io.jsonfile import write_json
+from satsfm.io.site import load_site
+from satsfm.sfm import SfmConfig
+from satsfm.sfm import run as sfm_run
+from satsfm.sfm.pairs import PosePrior
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    crossview: CrossviewConfig = field(default_factory=CrossviewConfig)
+    sfm: SfmConfig = field(default_factory=SfmConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    priors_for_sfm: bool = False
+    """Hand the cross-view top-1s to SfM as pose priors (spatial pairs, geo pruning). Off by default:
+    a wrong prior prunes true edges, so this pays only when the cross-view confidences mean something."""
+
+
+def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
+    return {stem: PosePrior(im.top.east_m, im.top.north_m, im.top.heading_deg, im.confidence)
+            for stem, im in hyps.images.items() if im.top is not None}  # fmt: skip
+
+
+def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None) -> dict:
+    """Run everything; returns the stage timings and, with reference metadata, the scores."""
+    conf = conf or RunConfig()
+    site = load_site(site_dir, require_rasters=True)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "config.json", {"site": str(site.root.resolve()), **asdict(conf)})
+    timings = {}
+    t0 = time.perf_counter()
+    hyps = crossview_run(site.root, out_dir, conf.crossview)
+    timings["crossview_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps) if conf.priors_for_sfm else None)
+    timings["sfm_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    align_run(out_dir, conf.align)
+    timings["align_s"] = time.perf_counter() - t0
+    summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
+    if site.reference_paths:
+        for name, pred_dir in (("ours", out_dir / "submission" / site.name),
+                               ("baseline", out_dir / "baseline" / "submission" / site.name),
+                               ("crossview", out_dir / "crossview" / "submission" / site.name)):  # fmt: skip
+            score = score_site(site.root, pred_dir)
+            summary[name] = {"median_error_m": score.median_error_m, "p90_error_m": score.p90_error_m,
+                             "fraction_within_5m": score.fraction_within_5m,
+                             "median_heading_error_deg": score.median_heading_error_deg}  # fmt: skip
+            log.info("score %s: median %.2f m, P90 %.2f m, within 5 m %.0f%%", name, score.median_error_m,
+                     score.p90_error_m, 100 * score.fraction_within_5m)  # fmt: skip
+    write_json(out_dir / "summary.json", summary)
+    log.info("run: done in %.0f s; submission in %s", sum(timings.values()), out_dir / "submission" / site.name)
+    return summary
