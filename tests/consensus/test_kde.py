@@ -114,13 +114,23 @@ def test_clean_case_is_no_worse_than_the_top1_baseline():
 
 
 def test_a_nearly_straight_walk_keeps_the_heading():
+    """The levelled 4-DoF fit keeps the heading; a free Sim3 of the same centres to the hypotheses (with
+    the satellite's constant height) leaves the roll about the street free, and the cameras tip."""
     rng = np.random.default_rng(2)
     q, alpha = _walk(40, rng, straight=True)
     hyps, true_p, true_h = _hypotheses(q, alpha, rng, p_true=0.8, recall=0.0)
     result = consensus(q, alpha, hyps)
     pos, head = _errors(result, q, alpha, true_p, true_h)
-    print(f"straight walk: median {np.median(pos):.2f} m, heading median {np.median(head):.2f} deg")
+    # free Sim3 on the true top-1s: camera heights 0 +- 5 cm in the model, targets at 1.6 m +- 1 cm
+    good = np.linalg.norm(hyps.east_north_m[:, 0] - true_p, axis=1) < 15.0
+    src = np.column_stack([q, rng.normal(0, 0.05, len(q))])[good]
+    dst = np.column_stack([hyps.east_north_m[good, 0], 1.6 + rng.normal(0, 0.01, good.sum())])
+    sim3 = fit_similarity(src, dst)
+    tilt_deg = np.degrees(np.arccos(np.clip(sim3.rotation[2, 2], -1, 1)))
+    print(f"straight walk: 4-DoF median {np.median(pos):.2f} m, heading median {np.median(head):.2f} deg; "
+          f"free Sim3 tips the model's up by {tilt_deg:.1f} deg")  # fmt: skip
     assert np.median(head) <= 1.0 and np.median(pos) < 1.5
+    assert tilt_deg > 5.0
 
 
 @pytest.mark.parametrize("case", ["two images", "coincident centres", "identical hypotheses", "nans"])
