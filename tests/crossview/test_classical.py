@@ -80,3 +80,22 @@ def test_ground_mask_keeps_the_ground_below_a_facade():
     image = np.clip(image + rng.normal(0, 4, image.shape), 0, 255).astype(np.uint8)
     mask = ground_mask(image)
     assert mask[70:].mean() > 0.95 and mask[:50].mean() < 0.05
+
+
+def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_path):
+    root, texture, px_from_xy, area = plane
+    x_m, y_m, heading_deg, pitch_deg = -5.0, 6.0, 127.0, -6.0
+    rgb = np.repeat(_ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K,
+                                  (640, 480))[..., None], 3, axis=2)  # fmt: skip
+    path = tmp_path / "g.png"
+    cv2.imwrite(str(path), np.clip(rgb, 0, 255).astype(np.uint8))
+    raster = area.rasters[0]
+    lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
+    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))
+    errors = {}
+    for label, candidates in (("2 deg wrong", (pitch_deg - 2.0,)), ("searched", (-10.0, -8.0, -6.0, -4.0))):
+        top = make_backend("classical", pitch_candidates_deg=candidates).localize(query, area).hypotheses[0]
+        errors[label] = float(np.hypot(top.east_m - east, top.north_m - north))
+    print(f"pitch 2 deg wrong: {errors['2 deg wrong']:.2f} m; searched over 4 pitches: {errors['searched']:.2f} m")
+    assert errors["searched"] < 0.5 and errors["searched"] < errors["2 deg wrong"]
