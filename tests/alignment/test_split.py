@@ -1,9 +1,10 @@
 """Recursive splitting of a submodel that glues two sub-scenes with a wrong relative transform."""
 
 import numpy as np
+import pytest
 
-from satsfm.alignment.split import align_with_splits
-from satsfm.consensus.kde import Hypotheses, Similarity2d
+from satsfm.alignment.split import AlignConfig, align_with_splits
+from satsfm.consensus.kde import ConsensusConfig, Hypotheses, Similarity2d
 from satsfm.geo.angles import wrap_deg
 
 TRUTH = Similarity2d(scale=2.0, yaw_deg=30.0, translation=np.array([50.0, 20.0]))
@@ -14,10 +15,14 @@ def _scene(rng, n, offset):
     return np.stack([offset[0] + 10 * s, offset[1] + 3 * np.sin(4 * s)], -1), rng.uniform(-180, 180, n)
 
 
-def test_glued_sub_scenes_are_split_and_both_aligned():
+@pytest.mark.parametrize(("n_a", "n_b", "min_confidence"), [(60, 30, 0.25), (45, 45, 0.3)])
+def test_glued_sub_scenes_are_split_and_both_aligned(n_a, n_b, min_confidence):
+    """60 + 30: the consensus follows the larger half. 45 + 45 with a stricter confidence: too weak over
+    the whole submodel (0.28 < 0.3), it is judged on its coherent half (0.43)."""
     rng = np.random.default_rng(0)
-    q_a, yaw_a = _scene(rng, 60, (0.0, 0.0))
-    q_b, yaw_b = _scene(rng, 30, (40.0, 10.0))  # truly here (levelled units)
+    n = n_a + n_b
+    q_a, yaw_a = _scene(rng, n_a, (0.0, 0.0))
+    q_b, yaw_b = _scene(rng, n_b, (40.0, 10.0))  # truly here (levelled units)
     truth_q = np.concatenate([q_a, q_b])
     yaw = np.concatenate([yaw_a, yaw_b])
     # SfM glued B onto A wrongly: B turned by 180 deg about (5, 0) (a look-alike facade pair)
@@ -27,13 +32,15 @@ def test_glued_sub_scenes_are_split_and_both_aligned():
     yaw_model = np.concatenate([yaw_a, glued_yaw_b])
     true_p = TRUTH.apply(truth_q)
     true_h = TRUTH.heading_deg(yaw)
-    en = true_p[:, None, :] + rng.normal(0, 2.0, (90, 3, 2))
-    en[:, 1:] = rng.uniform(-150, 150, (90, 2, 2)) + TRUTH.translation  # ranks 2-3: uniform outliers
-    hd = wrap_deg(true_h[:, None] + rng.normal(0, 3.0, (90, 3)))
-    hd[:, 1:] = rng.uniform(-180, 180, (90, 2))
-    parts = align_with_splits(q, yaw_model, Hypotheses(en, hd))
+    en = true_p[:, None, :] + rng.normal(0, 3.0, (n, 3, 2))
+    en[:, 1:] = rng.uniform(-150, 150, (n, 2, 2)) + TRUTH.translation  # ranks 2-3: uniform outliers
+    hd = wrap_deg(true_h[:, None] + rng.normal(0, 5.0, (n, 3)))
+    hd[:, 1:] = rng.uniform(-180, 180, (n, 2))
+    conf = AlignConfig(consensus=ConsensusConfig(min_confidence=min_confidence))
+    parts = align_with_splits(q, yaw_model, Hypotheses(en, hd), conf)
     assert [p.path for p in parts] == ["0", "0.1"]
-    assert set(parts[1].images) == set(range(60, 90)) and not parts[1].inherited
+    assert {frozenset(p.images) for p in parts} == {frozenset(range(n_a)), frozenset(range(n_a, n))}
+    assert not parts[1].inherited
     for part in parts:
         est = part.similarity.apply(q[part.images])
         error = np.linalg.norm(est - true_p[part.images], axis=1)

@@ -5,7 +5,9 @@ when none of its hypotheses lies within ``outlier_threshold_m`` (15 m) of where 
 with a heading that agrees. When at least ``min_outliers_to_split`` (3) images are outliers, the submodel
 may hold two sub-scenes wrongly glued together (doppelgangers): its outliers become a new part, keeping
 their SfM poses, aligned recursively. A part whose own consensus is reliable gets its own similarity;
-otherwise its images stay with their parent's similarity, flagged as outliers. Every split is recorded.
+otherwise its images stay with their parent's similarity, flagged as outliers. A glued submodel halves
+the consensus support, so one that is weak overall but coherent on ``min_part_inliers`` images is
+judged on those alone before splitting. Every split is recorded.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from satsfm.geo.angles import wrap_deg
 class AlignConfig:
     outlier_threshold_m: float = 15.0
     min_outliers_to_split: int = 3
+    min_part_inliers: int = 8
+    """A submodel whose consensus is weak overall but has this many inliers is judged on them alone."""
     max_depth: int = 4
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
 
@@ -58,9 +62,15 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     conf = conf or AlignConfig()
     images = np.arange(len(q))
     result: ConsensusResult = consensus(q, yaw_deg, hyps, conf.consensus)
+    if not result.reliable and result.inliers.sum() >= conf.min_part_inliers:
+        # Weak over the whole submodel but coherent on part of it (two sub-scenes glued together halve
+        # the support): the consensus of that part alone decides, and the rest is split off below.
+        inliers = np.nonzero(result.inliers)[0]
+        part_hyps = Hypotheses(hyps.east_north_m[inliers], hyps.heading_deg[inliers])
+        result = consensus(q[inliers], yaw_deg[inliers], part_hyps, conf.consensus)
     if not result.reliable:
-        return [AlignedPart(path, images, result.similarity if result.similarity else None, result.confidence,
-                            result.reason, np.ones(len(q), bool))]  # fmt: skip
+        return [AlignedPart(path, images, result.similarity, result.confidence, result.reason,
+                            np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
     residual = image_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
     outlier = residual > conf.outlier_threshold_m
