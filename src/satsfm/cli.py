@@ -138,12 +138,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     conf = RunConfig(crossview=CrossviewConfig(backend=args.backend, top_k=args.top_k, backend_settings=settings),
                      sfm=SfmConfig(num_threads=args.threads), priors_for_sfm=args.priors_for_sfm)  # fmt: skip
     summary = run(args.site_dir, args.out, conf)
-    if "ours" in summary:
-        for name in ("ours", "baseline", "crossview"):
-            s = summary[name]
-            print(f"{name:>9}: median {s['median_error_m']:.2f} m, P90 {s['p90_error_m']:.2f} m, "
-                  f"within 5 m {100 * s['fraction_within_5m']:.0f}%")  # fmt: skip
+    if "eval" in summary:
+        print((Path(args.out) / "eval" / "tables.md").read_text())
     print(f"results in {args.out} (submission: {Path(args.out) / 'submission'})")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from satsfm.evaluation.summaries import evaluate
+
+    evaluate(args.out, args.site)
+    print((Path(args.out) / "eval" / "tables.md").read_text())
+    print(f"written: {Path(args.out) / 'eval'} (summaries.json, per_image.csv, tables.md, cdf.png)")
     return 0
 
 
@@ -235,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
     p.add_argument("--sim-outlier-rate", type=float, default=0.2, help="simulated backend: outlier rate")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("evaluate", help="the paper's tables and error CDFs of a run folder against reference/")
+    p.add_argument("out", type=Path, help="run folder (after `satsfm run` or `satsfm align`)")
+    p.add_argument("--site", type=Path, required=True, help="the site folder with reference/")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
     p.add_argument("site_dir", type=Path)

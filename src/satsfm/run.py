@@ -1,8 +1,8 @@
 """``satsfm run``: every stage in order on one site, resumable stage by stage.
 
 Cross-view hypotheses, SfM submodels (optionally with the hypotheses as pose priors: spatial pairs and
-geo pruning of doppelganger edges), consensus and alignment, then the challenge metric of our
-submission, the top-1 baseline and the cross-view estimate alone when the site has reference metadata.
+geo pruning of doppelganger edges), consensus and alignment, then, when the site has reference
+metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and plots).
 The resolved settings go to ``OUT/config.json``; each stage skips what it already finished.
 """
 
@@ -18,7 +18,7 @@ from satsfm.alignment.split import AlignConfig
 from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
-from satsfm.evaluation.cvgl import score_site
+from satsfm.evaluation.summaries import evaluate
 from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
 from satsfm.sfm import SfmConfig
@@ -62,15 +62,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     timings["align_s"] = time.perf_counter() - t0
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
     if site.reference_paths:
-        for name, pred_dir in (("ours", out_dir / "submission" / site.name),
-                               ("baseline", out_dir / "baseline" / "submission" / site.name),
-                               ("crossview", out_dir / "crossview" / "submission" / site.name)):  # fmt: skip
-            score = score_site(site.root, pred_dir)
-            summary[name] = {"median_error_m": score.median_error_m, "p90_error_m": score.p90_error_m,
-                             "fraction_within_5m": score.fraction_within_5m,
-                             "median_heading_error_deg": score.median_heading_error_deg}  # fmt: skip
-            log.info("score %s: median %.2f m, P90 %.2f m, within 5 m %.0f%%", name, score.median_error_m,
-                     score.p90_error_m, 100 * score.fraction_within_5m)  # fmt: skip
+        summary["eval"] = evaluate(out_dir, site.root)
     write_json(out_dir / "summary.json", summary)
     log.info("run: done in %.0f s; submission in %s", sum(timings.values()), out_dir / "submission" / site.name)
     return summary

@@ -12,6 +12,7 @@ from satsfm.crossview.hypotheses import read_hypotheses
 from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.cvgl import score_site
+from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.similarity import fit_similarity
 from satsfm.io.site import load_site
 from satsfm.io.wriva import read_metadata
@@ -54,6 +55,9 @@ def test_glued_doppelganger_loop_is_split_and_localized(tmp_path):
     ours, baseline, _ = _scores(site, out)
     assert len(parts) >= 2  # split
     assert ours.median_error_m <= 2.0 and ours.p90_error_m <= baseline.p90_error_m
+    ev = evaluate(out, site)
+    print(f"  {ev}")
+    assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
 
 
 def test_two_zones_merge_into_one_metric_model(tmp_path):

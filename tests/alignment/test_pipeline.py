@@ -78,9 +78,21 @@ def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
     argv = ["run", str(campus_walk), "--out", str(tmp_path), "--backend", "simulated", "--sim-outlier-rate", "0.3"]
     assert main(argv) == 0
     out = capsys.readouterr().out
-    assert "ours: median" in out and "baseline: median" in out
+    assert "Table 2" in out and "+Fail.Det." in out
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["ours"]["median_error_m"] < 3.0
+    ev = json.loads((tmp_path / "eval" / "summaries.json").read_text())
+    assert summary["eval"] == ev
+    print(json.dumps(ev, indent=1))
+    # a 24 m walk with 8 inliers of 3 m noise: about 15% scale noise, so only loose bounds here
+    # (the metric scale is tested on full loops in test_acceptance.py)
+    medians = ev["median_error_m"]
+    assert medians["faildet"] < 3.0 and medians["ours"] > medians["robust"] >= medians["faildet"]
+    assert ev["median_heading_error_deg"]["ours"] > ev["median_heading_error_deg"]["faildet"]
+    assert ev["images"]["input"] == ev["images"]["submitted"] == 14 and ev["images"]["sfm_registered"] == 14
+    assert abs(ev["scale"]["aligned"] - 1.0) < 0.25
+    assert ev["submodels"]["sfm"] >= 1 and ev["submodels"]["after_split"] >= ev["submodels"]["sfm"]
+    for name in ("per_image.csv", "tables.md", "cdf.png"):
+        assert (tmp_path / "eval" / name).stat().st_size > 100
     config = json.loads((tmp_path / "config.json").read_text())
     assert config["crossview"]["backend"] == "simulated" and config["sfm"]["num_neighbors"] == 40
     assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14
