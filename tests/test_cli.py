@@ -70,7 +70,7 @@ def test_bad_input_gives_one_line_error(tmp_path, case):
     assert len(lines) == 1 and lines[0].startswith("satsfm: error:") and expected in lines[0], result.stderr
 
 
-def test_readme_demo_on_the_example_site():
+def test_score_on_the_example_site():
     root = Path(__file__).resolve().parents[1] / "examples"
     result = satsfm("score", root / "example-site", root / "example-predictions")
     assert result.returncode == 0, result.stderr

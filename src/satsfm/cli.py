@@ -144,6 +144,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from satsfm.run import demo
+
+    report = demo(args.out, backend=args.backend, n_images=args.images, half_extent_m=args.half_extent)
+    run_dir = report.parent
+    if (run_dir / "eval" / "tables.md").exists():
+        print((run_dir / "eval" / "tables.md").read_text())
+    print(f"report: {report}")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from satsfm.evaluation.summaries import evaluate
 
@@ -241,6 +252,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
     p.add_argument("--sim-outlier-rate", type=float, default=0.2, help="simulated backend: outlier rate")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("demo", help="synthesize the campus scenario, run everything on it, write the report")
+    p.add_argument("--out", type=Path, default=Path("satsfm-demo"), help="demo folder (default ./satsfm-demo)")
+    p.add_argument("--backend", default="classical", help="cross-view backend: classical (default) | simulated")
+    p.add_argument("--images", type=int, default=40, help="ground images (default 40)")
+    p.add_argument("--half-extent", type=float, default=150.0, help="site half size, m (default 150)")
+    p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("evaluate", help="the paper's tables and error CDFs of a run folder against reference/")
     p.add_argument("out", type=Path, help="run folder (after `satsfm run` or `satsfm align`)")

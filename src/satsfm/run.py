@@ -3,7 +3,8 @@
 Cross-view hypotheses, SfM submodels (optionally with the hypotheses as pose priors: spatial pairs and
 geo pruning of doppelganger edges), consensus and alignment, then, when the site has reference
 metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and plots).
-The resolved settings go to ``OUT/config.json``; each stage skips what it already finished.
+The resolved settings go to ``OUT/config.json``; each stage skips what it already finished; the last
+step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from satsfm.alignment.split import AlignConfig
 from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate
 from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
@@ -64,5 +66,25 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     if site.reference_paths:
         summary["eval"] = evaluate(out_dir, site.root)
     write_json(out_dir / "summary.json", summary)
-    log.info("run: done in %.0f s; submission in %s", sum(timings.values()), out_dir / "submission" / site.name)
+    report = write_report(out_dir, site.root)
+    log.info("run: done in %.0f s; submission in %s, report %s", sum(timings.values()),
+             out_dir / "submission" / site.name, report)  # fmt: skip
     return summary
+
+
+def demo(
+    out_dir: str | Path, *, backend: str = "classical", n_images: int = 40, half_extent_m: float = 150.0, seed: int = 0
+) -> Path:
+    """Synthesize the ``campus`` scenario into ``out_dir/site`` (reused when it is already there) and run
+    everything on it into ``out_dir/run``; returns the report's path."""
+    from satsfm.synthetic.config import SynthConfig
+    from satsfm.synthetic.generate import load_site_record, synthesize_site
+
+    out_dir = Path(out_dir)
+    synth = SynthConfig(scenario="campus", n_images=n_images, loop_fraction=0.5, half_extent_m=half_extent_m,
+                        seed=seed).validated()  # fmt: skip
+    site_dir = out_dir / "site"
+    if not (site_dir / "site.json").exists() or load_site_record(site_dir)[1] != synth:
+        synthesize_site(synth, site_dir, overwrite=True)
+    run(site_dir, out_dir / "run", RunConfig(crossview=CrossviewConfig(backend=backend, seed=seed)))
+    return out_dir / "run" / "report.html"

@@ -12,7 +12,8 @@ Variants (PIPELINE section 7), every error in the challenge metric's frame:
 
 ``p90_error_m`` / ``p90_heading_error_deg`` are the WRIVA-CVGL metric of the final submission (all
 images, fallbacks included). ``scale.aligned`` / ``scale.unaligned``: the scale of a similarity fitted
-from the merged ENU model's / the largest raw SfM submodel's camera centres to the true ones.
+from the merged ENU model's (its ``faildet`` cameras: flagged outliers kept with a part could skew a
+least-squares fit) / the largest raw SfM submodel's camera centres to the true ones.
 
 Writes ``OUT/eval/summaries.json``, ``per_image.csv``, ``tables.md`` (Tables 2 and 3) and ``cdf.png``.
 """
@@ -52,9 +53,12 @@ def _median(score: CvglScore | None, heading: bool = False) -> float | None:
     return score.median_heading_error_deg if heading else score.median_error_m
 
 
-def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping[str, WrivaExtrinsics]) -> float | None:
-    pairs = [(rec.image(i).projection_center(), refs[Path(rec.image(i).name).stem]) for i in rec.reg_image_ids()
-             if Path(rec.image(i).name).stem in refs]  # fmt: skip
+def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping[str, WrivaExtrinsics],
+                    stems: set[str] | None = None) -> float | None:  # fmt: skip
+    """Scale of the least-squares similarity from ``rec``'s camera centres (of ``stems``, default all)
+    to the true ones."""
+    pairs = [(rec.image(i).projection_center(), refs[stem]) for i in rec.reg_image_ids()
+             if (stem := Path(rec.image(i).name).stem) in refs and (stems is None or stem in stems)]  # fmt: skip
     if len(pairs) < 3:
         return None
     centres = np.array([c for c, _ in pairs])
@@ -115,7 +119,7 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
         "fraction_within_5m": scores["final"].fraction_within_5m,
         "images": {"input": len(site.image_paths), "sfm_registered": sfm_summary["num_registered"],
                    "valid_satgnd": len(valid), "submitted": len(final), "faildet": len(faildet)},
-        "scale": {"aligned": _scale_to_truth(merged, enu, refs) if merged.num_reg_images() else None,
+        "scale": {"aligned": _scale_to_truth(merged, enu, refs, set(faildet)) if merged.num_reg_images() else None,
                   "unaligned": _scale_to_truth(unaligned, enu, refs) if unaligned is not None else None},
         "submodels": {"sfm": len(sfm_summary["submodels"]), "after_split": len(alignment["parts"]),
                       "merged": len(merged_parts),
