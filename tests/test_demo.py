@@ -19,3 +19,19 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     assert set(summary["timings_s"]) == {"crossview_s", "sfm_s", "align_s"}
     # a second demo reuses the site and every finished stage
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0
+
+
+def test_run_bad_input_gives_one_line_errors(tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    missing = main(["run", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")])
+    (tmp_path / "bare" / "ground").mkdir(parents=True)
+    no_images = main(["run", str(tmp_path / "bare"), "--out", str(tmp_path / "o")])
+    cv2.imwrite(str(tmp_path / "bare" / "ground" / "a.png"), np.zeros((8, 8, 3), np.uint8))
+    no_raster = main(["run", str(tmp_path / "bare"), "--out", str(tmp_path / "o")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert (missing, no_images, no_raster) == (2, 2, 2)
+    assert [line.split(":")[1].strip() for line in lines] == ["error"] * 3
+    assert "site folder not found" in lines[0] and "has no images" in lines[1]
+    assert "has no satellite raster" in lines[2]
