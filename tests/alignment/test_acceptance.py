@@ -15,7 +15,6 @@ from satsfm.evaluation.cvgl import score_site
 from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.similarity import fit_similarity
 from satsfm.io.site import load_site
-from satsfm.io.wriva import read_metadata
 from satsfm.synthetic.config import SynthConfig
 from satsfm.synthetic.generate import load_site_record, synthesize_site
 
@@ -25,9 +24,8 @@ SIMULATED = {"outlier_rate": 0.2, "sigma_m": 3.0, "sigma_deg": 5.0, "topk_recall
 
 def _truth_enu(site_dir: Path, out: Path) -> dict[str, np.ndarray]:
     frame = read_hypotheses(out / "crossview" / "hypotheses.json").frame
-    site = load_site(site_dir)
-    return {stem: frame.enu_from_lla(m.extrinsics.lat_deg, m.extrinsics.lon_deg, m.extrinsics.alt_m)
-            for stem, m in ((s, read_metadata(p)) for s, p in site.reference_paths.items())}  # fmt: skip
+    return {stem: frame.enu_from_lla(e.lat_deg, e.lon_deg, e.alt_m)
+            for stem, e in load_site(site_dir).reference_extrinsics().items()}  # fmt: skip
 
 
 def _scores(site: Path, out: Path) -> tuple:

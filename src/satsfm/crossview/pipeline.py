@@ -51,8 +51,7 @@ def search_area(site: Site, conf: CrossviewConfig) -> SearchArea:
 
 def _check_coverage(site: Site, area: SearchArea) -> None:
     """With reference metadata, refuse rasters that cover none of the cameras and warn about the rest."""
-    refs = [read_metadata(p) for p in site.reference_paths.values()]
-    points = [(m.extrinsics.lat_deg, m.extrinsics.lon_deg) for m in refs if m.extrinsics is not None]
+    points = [(e.lat_deg, e.lon_deg) for e in site.reference_extrinsics().values()]
     if not points:
         return
     lat, lon = np.array(points).T

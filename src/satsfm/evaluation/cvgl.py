@@ -29,7 +29,7 @@ from satsfm.geo.enu import LocalEnu
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.site import load_site
 from satsfm.io.submission import HeadingConvention, Prediction, read_predictions, submission_heading_deg
-from satsfm.io.wriva import WrivaExtrinsics, read_metadata
+from satsfm.io.wriva import WrivaExtrinsics
 
 log = logging.getLogger(__name__)
 
@@ -136,13 +136,7 @@ def score_site(
     (a submission root).
     """
     site = load_site(site_dir)
-    references = {}
-    for stem, path in site.reference_paths.items():
-        extrinsics = read_metadata(path).extrinsics
-        if extrinsics is None:
-            log.warning("reference %s has no lat/lon; image %s is not scored", path, stem)
-        else:
-            references[stem] = extrinsics
+    references = site.reference_extrinsics()
     if not references:
         raise SatsfmError(f"site {site.root} has no reference metadata with lat/lon to score against")
     pred_dir = Path(pred_dir)

@@ -19,7 +19,6 @@ import numpy as np
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object
 from satsfm.io.site import load_site
-from satsfm.io.wriva import read_metadata
 
 MAX_MAP_PX = 1600
 
@@ -41,6 +40,7 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
     fig, ax = plt.subplots(figsize=(9, 9 * rgb.shape[0] / rgb.shape[1]), dpi=100)
     ax.imshow(rgb, extent=(0, raster.width, raster.height, 0))
     features = cameras["features"]
+    truth = site.reference_extrinsics()
     parts = sorted({f["properties"]["part"] for f in features if f["properties"]["part"] is not None})
     colours = {p: plt.cm.tab10(k % 10) for k, p in enumerate(parts)}
     for f in features:
@@ -51,8 +51,7 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
         h = np.radians(props["heading_deg"])
         ax.plot([col, col + 12 * np.sin(h)], [row, row - 12 * np.cos(h)], color=colour, lw=1)
         ax.plot(col, row, "o", color=colour, ms=3)
-        ref = site.reference_paths.get(props["stem"])
-        ext = read_metadata(ref).extrinsics if ref is not None else None
+        ext = truth.get(props["stem"])
         if ext is not None:
             tc, tr = (float(v) for v in raster.pixel_from_lat_lon(ext.lat_deg, ext.lon_deg))
             ax.plot(tc, tr, "x", color="black", ms=4)

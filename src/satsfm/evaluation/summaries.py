@@ -35,7 +35,7 @@ from satsfm.geo.similarity import fit_similarity
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.io.submission import Prediction, read_predictions
-from satsfm.io.wriva import WrivaExtrinsics, read_metadata
+from satsfm.io.wriva import WrivaExtrinsics
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping
 def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     site = load_site(site_dir)
-    refs = {s: e for s, p in site.reference_paths.items() if (e := read_metadata(p).extrinsics) is not None}
+    refs = site.reference_extrinsics()
     if not refs:
         raise SatsfmError(f"site {site.root} has no reference metadata to evaluate against")
     folders = {"final": out_dir / "submission" / site.name, "top1": out_dir / "crossview" / "submission" / site.name,

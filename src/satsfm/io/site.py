@@ -12,6 +12,7 @@ every artifact.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,9 @@ import numpy as np
 
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
-from satsfm.io.wriva import read_metadata
+from satsfm.io.wriva import WrivaExtrinsics, read_metadata
+
+log = logging.getLogger(__name__)
 
 IMAGE_DIRS = ("ground", "image")
 RASTER_DIRS = ("maxar", "maxar-optical")
@@ -42,6 +45,17 @@ class Site:
     @property
     def stems(self) -> tuple[str, ...]:
         return tuple(p.stem for p in self.image_paths)
+
+    def reference_extrinsics(self) -> dict[str, WrivaExtrinsics]:
+        """The reference pose of every image whose metadata has a lat/lon, by stem (others are logged)."""
+        out = {}
+        for stem, path in self.reference_paths.items():
+            extrinsics = read_metadata(path).extrinsics
+            if extrinsics is None:
+                log.warning("reference %s has no lat/lon; image %s has no reference position", path, stem)
+            else:
+                out[stem] = extrinsics
+        return out
 
     def image_path(self, stem: str) -> Path:
         for path in self.image_paths:
@@ -127,7 +141,7 @@ class SiteSummary:
 
 def summarize_site(site: Site) -> SiteSummary:
     """Open every raster and reference of a site (raising on bad ones) and count what lies where."""
-    positions = [m.extrinsics for m in map(read_metadata, site.reference_paths.values()) if m.extrinsics is not None]
+    positions = list(site.reference_extrinsics().values())
     lat = np.array([e.lat_deg for e in positions])
     lon = np.array([e.lon_deg for e in positions])
     rasters = []
