@@ -97,8 +97,22 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_crossview(args: argparse.Namespace) -> int:
-    from satsfm.crossview.pipeline import CrossviewConfig, run
+def _add_crossview_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend", default="classical", help="cross-view backend: classical | simulated (default classical)"
+    )
+    p.add_argument("--top-k", type=int, default=5, help="cross-view hypotheses per image (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated backend (default 0)")
+    g = p.add_argument_group("simulated backend (a simulation from reference/, for experiments)")
+    g.add_argument("--sim-outlier-rate", type=float, default=0.2, help="top-1 uniform outlier probability")
+    g.add_argument("--sim-doppel-rate", type=float, default=0.0, help="top-1 look-alike-place outlier probability")
+    g.add_argument("--sim-sigma-m", type=float, default=3.0, help="position noise of true hypotheses, m")
+    g.add_argument("--sim-sigma-deg", type=float, default=5.0, help="heading noise of true hypotheses, deg")
+    g.add_argument("--sim-topk-recall", type=float, default=0.5, help="P(true pose among the lower ranks | outlier)")
+
+
+def _crossview_config(args: argparse.Namespace):
+    from satsfm.crossview.pipeline import CrossviewConfig
 
     settings = {}
     if args.backend == "simulated":
@@ -109,9 +123,13 @@ def _cmd_crossview(args: argparse.Namespace) -> int:
             "sigma_deg": args.sim_sigma_deg,
             "topk_recall": args.sim_topk_recall,
         }
-    seed = args.sim_seed if args.backend == "simulated" else args.seed
-    conf = CrossviewConfig(backend=args.backend, top_k=args.top_k, seed=seed, backend_settings=settings)
-    hyps = run(args.site_dir, args.out, conf)
+    return CrossviewConfig(backend=args.backend, top_k=args.top_k, seed=args.seed, backend_settings=settings)
+
+
+def _cmd_crossview(args: argparse.Namespace) -> int:
+    from satsfm.crossview.pipeline import run
+
+    hyps = run(args.site_dir, args.out, _crossview_config(args))
     label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
     print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each; "
           f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
@@ -130,13 +148,11 @@ def _cmd_align(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from satsfm.crossview.pipeline import CrossviewConfig
     from satsfm.run import RunConfig, run
     from satsfm.sfm import SfmConfig
 
-    settings = {"outlier_rate": args.sim_outlier_rate} if args.backend == "simulated" else {}
-    conf = RunConfig(crossview=CrossviewConfig(backend=args.backend, top_k=args.top_k, backend_settings=settings),
-                     sfm=SfmConfig(num_threads=args.threads), priors_for_sfm=args.priors_for_sfm)  # fmt: skip
+    conf = RunConfig(crossview=_crossview_config(args), sfm=SfmConfig(num_threads=args.threads),
+                     priors_for_sfm=args.priors_for_sfm)  # fmt: skip
     summary = run(args.site_dir, args.out, conf)
     if "eval" in summary:
         print((Path(args.out) / "eval" / "tables.md").read_text())
@@ -226,16 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("crossview", help="cross-view pose hypotheses of every ground image, into OUT/crossview/")
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/crossview/)")
-    p.add_argument("--backend", default="classical", help="classical | simulated (default classical)")
-    p.add_argument("--top-k", type=int, default=5, help="hypotheses per image (default 5)")
-    p.add_argument("--seed", type=int, default=0)
-    g = p.add_argument_group("simulated backend (a simulation from reference/, for experiments)")
-    g.add_argument("--sim-outlier-rate", type=float, default=0.2, help="top-1 uniform outlier probability")
-    g.add_argument("--sim-doppel-rate", type=float, default=0.0, help="top-1 look-alike-place outlier probability")
-    g.add_argument("--sim-sigma-m", type=float, default=3.0, help="position noise of true hypotheses, m")
-    g.add_argument("--sim-sigma-deg", type=float, default=5.0, help="heading noise of true hypotheses, deg")
-    g.add_argument("--sim-topk-recall", type=float, default=0.5, help="P(true pose among the lower ranks | outlier)")
-    g.add_argument("--sim-seed", type=int, default=0)
+    _add_crossview_arguments(p)
     p.set_defaults(func=_cmd_crossview)
 
     p = sub.add_parser("align", help="consensus, alignment with splits and geo-referenced outputs of a run folder")
@@ -246,11 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="every stage on a site: cross-view, SfM, consensus and alignment, scores")
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (reruns resume stage by stage)")
-    p.add_argument("--backend", default="classical", help="cross-view backend: classical | simulated")
-    p.add_argument("--top-k", type=int, default=5, help="cross-view hypotheses per image (default 5)")
     p.add_argument("--threads", type=int, default=2, help="COLMAP threads (default 2)")
     p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
-    p.add_argument("--sim-outlier-rate", type=float, default=0.2, help="simulated backend: outlier rate")
+    _add_crossview_arguments(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("demo", help="synthesize the campus scenario, run everything on it, write the report")
