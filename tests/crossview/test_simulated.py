@@ -118,6 +118,8 @@ def test_bad_input(sim_site, tmp_path, capsys):
     root, _ = sim_site
     with pytest.raises(SatsfmError, match="unknown cross-view backend 'magic'"):
         run(root, tmp_path, CrossviewConfig(backend="magic"))
+    with pytest.raises(SatsfmError, match="has no setting sigma_mm"):
+        run(root, tmp_path, CrossviewConfig(backend="simulated", backend_settings={"sigma_mm": 3.0}))
     with pytest.raises(SatsfmError, match="rates must be"):
         run(root, tmp_path, CrossviewConfig(backend="simulated", backend_settings={"outlier_rate": 1.5}))
     bare = tmp_path / "bare"

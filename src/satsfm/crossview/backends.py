@@ -7,6 +7,7 @@ hypotheses against the site's satellite cells (:class:`SearchArea`). Backends re
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +89,13 @@ def make_backend(name: str, **settings) -> Backend:
     _load_builtin()
     if name not in _REGISTRY:
         raise SatsfmError(f"unknown cross-view backend {name!r} (known: {', '.join(sorted(_REGISTRY))})")
-    return _REGISTRY[name](**settings)
+    factory = _REGISTRY[name]
+    accepted = inspect.signature(factory).parameters
+    unknown = sorted(set(settings) - set(accepted))
+    if unknown:
+        raise SatsfmError(f"cross-view backend {name!r} has no setting {', '.join(unknown)} "
+                          f"(it takes: {', '.join(accepted)})")  # fmt: skip
+    return factory(**settings)
 
 
 def _load_builtin() -> None:

@@ -129,8 +129,9 @@ class ClassicalBackend:
     def __init__(self, *, top_k: int = 5, seed: int = 0, camera_height_m: float = 1.6, near_m: float = 3.0,
                  far_m: float = 24.0, half_width_m: float = 16.0, coarse_resolution_m: float = 1.0,
                  heading_step_deg: float = 5.0, pitch_candidates_deg: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0),
-                 default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0, fine_radius_m: float = 4.0,
-                 **_ignored) -> None:  # fmt: skip
+                 default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
+                 fine_radius_m: float = 4.0) -> None:  # fmt: skip
+        """``seed`` is taken for the common backend interface; this matcher draws nothing at random."""
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
         self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
         self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg

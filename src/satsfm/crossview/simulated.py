@@ -76,8 +76,8 @@ class SimulatedBackend:
     name = NAME
 
     def __init__(self, *, top_k: int = 5, outlier_rate: float = 0.2, doppel_rate: float = 0.0,
-                 sigma_m: float = 3.0, sigma_deg: float = 5.0, topk_recall: float = 0.5, seed: int = 0,
-                 **_ignored) -> None:  # fmt: skip
+                 sigma_m: float = 3.0, sigma_deg: float = 5.0, topk_recall: float = 0.5,
+                 seed: int = 0) -> None:  # fmt: skip
         if not (0 <= outlier_rate <= 1 and 0 <= doppel_rate <= 1 and outlier_rate + doppel_rate <= 1):
             raise SatsfmError("simulated backend: outlier and doppelganger rates must be in [0, 1] and sum to <= 1")
         if top_k < 1 or sigma_m < 0 or sigma_deg < 0 or not 0 <= topk_recall <= 1:
