@@ -24,10 +24,10 @@ import pycolmap
 
 from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.split import AlignConfig, AlignedPart, align_with_splits
-from satsfm.consensus.kde import Hypotheses, rot_cw
+from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
-from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, rot_z_deg
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
 from satsfm.sfm.submodel import Submodel, read_submodel
@@ -66,8 +66,7 @@ def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.n
     """(scale, 3x3 rotation, translation) taking levelled coordinates to ENU: the part's 4-DoF
     similarity, and heights put so that the median camera stands ``CAMERA_HEIGHT_M`` above ENU up = 0."""
     sim = part.similarity
-    rotation = np.eye(3)
-    rotation[:2, :2] = rot_cw(sim.yaw_deg)
+    rotation = rot_z_deg(-sim.yaw_deg)  # clockwise by the yaw, about up
     up0 = CAMERA_HEIGHT_M - sim.scale * float(np.median(z_level))
     return sim.scale, rotation, np.array([sim.translation[0], sim.translation[1], up0])
 

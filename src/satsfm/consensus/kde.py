@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from satsfm.geo.angles import wrap_deg
+from satsfm.geo.orientation import rot_z_deg
 from satsfm.geo.similarity import fit_similarity
 
 
@@ -96,8 +97,7 @@ class ConsensusResult:
 
 def rot_cw(angle_deg: float) -> np.ndarray:
     """2-D rotation turning vectors clockwise (east of north) by ``angle_deg``."""
-    a = np.radians(angle_deg)
-    return np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+    return rot_z_deg(-angle_deg)[:2, :2]
 
 
 def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:

@@ -26,7 +26,7 @@ import pyproj
 from satsfm.crossview.backends import Query, SearchArea, register
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
-from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
 from satsfm.io.jsonfile import read_json_object
 
 NAME = "simulated"
@@ -41,10 +41,8 @@ class RigidMotion2d:
     turn_ccw_deg: float
 
     def apply(self, east_m: float, north_m: float, heading_deg: float) -> tuple[float, float, float]:
-        t = np.radians(self.turn_ccw_deg)
-        dx, dy = east_m - self.centre_from[0], north_m - self.centre_from[1]
-        x = self.centre_to[0] + np.cos(t) * dx - np.sin(t) * dy
-        y = self.centre_to[1] + np.sin(t) * dx + np.cos(t) * dy
+        offset = rot_z_deg(self.turn_ccw_deg)[:2, :2] @ np.subtract((east_m, north_m), self.centre_from)
+        x, y = np.add(self.centre_to, offset)
         return float(x), float(y), heading_deg - self.turn_ccw_deg
 
 

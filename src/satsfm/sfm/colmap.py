@@ -173,15 +173,6 @@ def remove_pairs(database: Path, pairs: Sequence[Pair]) -> None:
         db.close()
 
 
-def read_keypoints(database: Path) -> dict[str, np.ndarray]:
-    """Keypoint positions ``(N, 2)`` (COLMAP pixels) per image name."""
-    db = pycolmap.Database.open(database)
-    try:
-        return {im.name: np.asarray(db.read_keypoints(im.image_id))[:, :2] for im in db.read_all_images()}
-    finally:
-        db.close()
-
-
 def read_descriptors(database: Path) -> dict[str, np.ndarray]:
     """SIFT descriptors ``(N, 128)`` float32 per image name."""
     db = pycolmap.Database.open(database)
