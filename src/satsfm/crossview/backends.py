@@ -10,6 +10,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Protocol
 
@@ -45,6 +46,11 @@ class SearchArea:
     rasters: tuple[GeoRaster, ...]
     cells: tuple[Cell, ...]
 
+    @cached_property
+    def _centres_enu_m(self) -> np.ndarray:
+        return np.array([c.center_enu_m for c in self.cells])
+
+    @cached_property
     def bounds_enu_m(self) -> tuple[float, float, float, float]:
         """(east min, east max, north min, north max) of all cells."""
         corners = np.concatenate([c.footprint_enu_m for c in self.cells])
@@ -53,7 +59,7 @@ class SearchArea:
 
     def cell_at(self, east_m: float, north_m: float) -> Cell:
         """The cell whose centre is nearest to a point."""
-        centres = np.array([c.center_enu_m for c in self.cells])
+        centres = self._centres_enu_m
         return self.cells[int(np.argmin(np.hypot(centres[:, 0] - east_m, centres[:, 1] - north_m)))]
 
     def hypothesis(self, east_m: float, north_m: float, heading_deg: float, score: float, backend: str) -> Hypothesis:

@@ -272,7 +272,7 @@ class ClassicalBackend:
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR)
         if image is None:
-            east_min, east_max, north_min, north_max = area.bounds_enu_m()
+            east_min, east_max, north_min, north_max = area.bounds_enu_m
             centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, "fallback")
             return ImageHypotheses(query.stem, (centre,), 0.0, "fallback: image unreadable, site centre", 0.0)
         notes = []

@@ -64,7 +64,7 @@ def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> RigidMoti
                 return float(x), float(y)
 
             return RigidMotion2d(enu(a), enu(b), float(b["yaw_deg"] - a["yaw_deg"]))
-    e_min, e_max, n_min, n_max = area.bounds_enu_m()
+    e_min, e_max, n_min, n_max = area.bounds_enu_m
     pivot = (float(rng.uniform(e_min, e_max)), float(rng.uniform(n_min, n_max)))
     return RigidMotion2d(pivot, pivot, 180.0)
 
@@ -101,7 +101,7 @@ class SimulatedBackend:
         rng = np.random.default_rng([self.seed, 2, *query.stem.encode()])
         east, north, _ = area.frame.enu_from_lla(ext.lat_deg, ext.lon_deg, 0.0)
         heading, pitch, _ = heading_pitch_roll_from_cam_from_enu(ext.cam_from_enu())
-        e_min, e_max, n_min, n_max = area.bounds_enu_m()
+        e_min, e_max, n_min, n_max = area.bounds_enu_m
 
         def uniform() -> tuple[float, float, float]:
             return rng.uniform(e_min, e_max), rng.uniform(n_min, n_max), rng.uniform(-180, 180)
