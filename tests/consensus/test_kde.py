@@ -1,9 +1,9 @@
 """KDE consensus on hypothesis sets made from a known similarity and a stated noise model."""
 
 import numpy as np
-import pycolmap
 import pytest
 
+from satsfm.alignment.pipeline import robust_sim3_to_xy
 from satsfm.consensus.kde import ConsensusConfig, Hypotheses, Similarity2d, consensus, rot_cw
 from satsfm.geo.angles import wrap_deg
 from satsfm.geo.similarity import fit_similarity
@@ -79,14 +79,9 @@ def test_recovers_the_similarity_through_40_percent_outliers():
 
 
 def _baseline_errors(q, hyps, true_p, rng):
-    """The top-1 baseline: pycolmap's robust Sim3 of the centres to the top-1 positions (15 m)."""
-    options = pycolmap.RANSACOptions()
-    options.max_error = 15.0
-    options.random_seed = 0
-    # pycolmap's Sim3 RANSAC fails on exactly coplanar points: give both sides 1 cm of height noise
-    src = np.column_stack([q, rng.normal(0, 0.01, len(q))])
-    dst = np.column_stack([hyps.east_north_m[:, 0], rng.normal(0, 0.01, len(q))])
-    m = pycolmap.estimate_sim3d_robust(src, dst, options)["tgt_from_src"].matrix()
+    """The top-1 baseline of `satsfm align`: pycolmap's robust Sim3 of the centres to the top-1 positions."""
+    src = np.column_stack([q, rng.normal(0, 0.01, len(q))])  # levelled centres with SfM's 1 cm of height noise
+    m = robust_sim3_to_xy(src, hyps.east_north_m[:, 0], threshold_m=15.0)
     return np.linalg.norm((src @ m[:, :3].T + m[:, 3])[:, :2] - true_p, axis=1)
 
 

@@ -71,8 +71,8 @@ def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.n
     return sim.scale, rotation, np.array([sim.translation[0], sim.translation[1], up0])
 
 
-def _poses_of_submodel(sub: Submodel, parts: list[AlignedPart]) -> tuple[list[ImagePose], list[PlacedPart]]:
-    rec = pycolmap.Reconstruction(sub.path)
+def _poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
+                       parts: list[AlignedPart]) -> tuple[list[ImagePose], list[PlacedPart]]:  # fmt: skip
     by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
     z_level = np.array([im.z for im in sub.images])
     poses, placed = [], []
@@ -102,31 +102,41 @@ def _fallback(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
                      f"crossview-fallback: {reason}", None, None)  # fmt: skip
 
 
-def _baseline_poses(submodels: list[Submodel], hyps: HypothesisSet, threshold_m: float) -> dict[str, ImagePose]:
-    """pycolmap's robust Sim3 of each submodel's camera centres to the top-1 positions (no KDE, no splits).
+def robust_sim3_to_xy(src_xyz: np.ndarray, dst_xy: np.ndarray, threshold_m: float, seed: int = 0) -> np.ndarray | None:
+    """pycolmap's LO-RANSAC Sim3 (the estimator behind its alignment to locations) from 3-D points to
+    horizontal targets put at the camera height: the 3x4 ``[s R | t]``, or None when it finds none.
 
-    The targets sit at the camera height plus 1 cm of seeded jitter: pycolmap's estimator fails on
-    exactly coplanar points."""
-    rng = np.random.default_rng(0)
-    poses = {}
+    The targets get 1 cm of seeded height jitter: the estimator returns None for exactly coplanar ones."""
+    rng = np.random.default_rng(seed)
+    dst = np.column_stack([dst_xy, CAMERA_HEIGHT_M + rng.normal(0.0, 0.01, len(dst_xy))])
     options = pycolmap.RANSACOptions()
     options.max_error = threshold_m
-    options.random_seed = 0
+    options.random_seed = seed
+    result = pycolmap.estimate_sim3d_robust(np.asarray(src_xyz, float), dst, options)
+    return None if result is None else result["tgt_from_src"].matrix()
+
+
+def _baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstruction], hyps: HypothesisSet,
+                    threshold_m: float) -> dict[str, ImagePose]:  # fmt: skip
+    """Each submodel's camera centres aligned to the top-1 positions by ``robust_sim3_to_xy`` (COLMAP
+    model_aligner style: no KDE, no splits)."""
+    poses = {}
     for sub in submodels:
-        rec = pycolmap.Reconstruction(sub.path)
+        rec = recs[sub.id]
         names = [n for n in sub.names if Path(n).stem in hyps.images]
         if len(names) < 3:
             continue
-        locations = np.array([[hyps.images[Path(n).stem].top.east_m, hyps.images[Path(n).stem].top.north_m,
-                               CAMERA_HEIGHT_M + rng.normal(0, 0.01)] for n in names])  # fmt: skip
-        sim = pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, options)
-        if sim is None:
+        images = [rec.find_image_with_name(n) for n in names]
+        centres = np.array([im.projection_center() for im in images])
+        targets = np.array([[hyps.images[Path(n).stem].top.east_m, hyps.images[Path(n).stem].top.north_m]
+                            for n in names])  # fmt: skip
+        m = robust_sim3_to_xy(centres, targets, threshold_m)
+        if m is None:
             continue
-        m = sim.matrix()
-        for name in names:
-            image = rec.find_image_with_name(name)
-            centre = m[:, :3] @ image.projection_center() + m[:, 3]
-            cam_from_enu = image.cam_from_world().rotation.matrix() @ (m[:, :3] / sim.scale).T
+        rotation = m[:, :3] / np.linalg.norm(m[:, 0])
+        for name, image, centre_model in zip(names, images, centres, strict=True):
+            centre = m[:, :3] @ centre_model + m[:, 3]
+            cam_from_enu = image.cam_from_world().rotation.matrix() @ rotation.T
             poses[Path(name).stem] = ImagePose(Path(name).stem, float(centre[0]), float(centre[1]), float(centre[2]),
                                                cam_from_enu, 0.5, "baseline-aligned", sub.id, None)  # fmt: skip
     return poses
@@ -166,6 +176,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     hyps = read_hypotheses(hyp_path)
     sfm_summary = read_json_object(sfm_summary_path)
     submodels = [read_submodel(out_dir / "sfm" / s["path"]) for s in sfm_summary["submodels"]]
+    recs = {sub.id: pycolmap.Reconstruction(sub.path) for sub in submodels}
+    registered = {Path(n).stem for sub in submodels for n in sub.names}
 
     poses: dict[str, ImagePose] = {}
     placed: list[PlacedPart] = []
@@ -188,14 +200,14 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                     "translation_m": part.similarity.translation.tolist()},
             })  # fmt: skip
         reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or p.inherited)]
-        sub_poses, sub_placed = _poses_of_submodel(sub, reliable)
+        sub_poses, sub_placed = _poses_of_submodel(sub, recs[sub.id], reliable)
         placed += sub_placed
         for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
     for stem in sorted(hyps.images):
         if stem not in poses:
-            registered = any(stem in {Path(n).stem for n in s.names} for s in submodels)
-            poses[stem] = _fallback(stem, hyps, "submodel unreliable" if registered else "not registered by SfM")
+            reason = "submodel unreliable" if stem in registered else "not registered by SfM"
+            poses[stem] = _fallback(stem, hyps, reason)
 
     site = hyps.site
     write_json(out_dir / "consensus" / "summary.json", {"submodels": consensus_records})
@@ -210,7 +222,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     merged.write(model_dir)
     write_json(out_dir / "aligned" / "origin.json", {"frame": "ENU, metres", **hyps.frame.to_dict()})
     merged.export_PLY(str(out_dir / "export" / "points.ply"))
-    baseline = _baseline_poses(submodels, hyps, conf.outlier_threshold_m)
+    baseline = _baseline_poses(submodels, recs, hyps, conf.outlier_threshold_m)
     for stem in hyps.images:
         baseline.setdefault(stem, _fallback(stem, hyps, "baseline could not align it"))
     _write_submission(out_dir / "baseline" / "submission" / site, baseline, hyps)
