@@ -24,7 +24,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -72,49 +71,49 @@ class SfmResult:
     summary: dict
 
 
-def _readable_images(site: Site) -> tuple[list[str], list[str], dict[str, tuple[int, int]]]:
-    """Image file names that decode, those that do not, and each readable image's (width, height)."""
-    readable, unreadable, sizes = [], [], {}
-    for path in site.image_paths:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if img is None or img.size == 0:
-            unreadable.append(path.name)
-            continue
-        readable.append(path.name)
-        sizes[path.name] = (img.shape[1], img.shape[0])
-    return readable, unreadable, sizes
+@dataclass(frozen=True)
+class _ImageInfo:
+    size: tuple[int, int]  # (width, height)
+    exif_camera: tuple  # (make, model, focal length mm, focal length 35 mm), None where absent
 
 
-def _exif_camera(path: Path) -> tuple:
-    """(make, model, focal length mm, focal length 35 mm) from EXIF, None where absent."""
+def _inspect_images(site: Site) -> tuple[dict[str, _ImageInfo], list[str]]:
+    """One pass over the images: each one that decodes with its size and EXIF camera, and those that do not."""
     from PIL import Image
 
-    try:
-        with Image.open(path) as im:
-            exif = im.getexif()
-            sub = exif.get_ifd(0x8769)
-    except OSError:
-        return (None, None, None, None)
-    focal = sub.get(37386)
-    return (exif.get(271), exif.get(272), float(focal) if focal is not None else None, sub.get(41989))
+    infos, unreadable = {}, []
+    for path in site.image_paths:
+        try:
+            with Image.open(path) as im:
+                im.load()  # decode all of it: a truncated file fails here, not inside COLMAP
+                exif = im.getexif()
+                sub = exif.get_ifd(0x8769)
+                size = im.size
+        except (OSError, SyntaxError, ValueError):
+            unreadable.append(path.name)
+            continue
+        focal = sub.get(37386)
+        camera = (exif.get(271), exif.get(272), float(focal) if focal is not None else None, sub.get(41989))
+        infos[path.name] = _ImageInfo(size, camera)
+    return infos, unreadable
 
 
-def camera_groups(site: Site, names: list[str], sizes: Mapping[str, tuple[int, int]],
+def camera_groups(site: Site, infos: Mapping[str, _ImageInfo],
                   conf: SfmConfig) -> list[tuple[colmap.CameraSpec | None, list[str]]]:  # fmt: skip
     """Images sharing a COLMAP camera: by known intrinsics from the reference JSON (when the settings
     allow it and its size matches the image), else by image size and EXIF camera and focal length."""
     groups: dict[tuple, list[str]] = {}
     specs: dict[tuple, colmap.CameraSpec | None] = {}
-    for name in names:
+    for name, info in infos.items():
         stem = Path(name).stem
         ref = site.reference_paths.get(stem) if conf.intrinsics != "estimate" else None
         k = read_metadata(ref).intrinsics if ref is not None else None
-        if k is not None and (k.width, k.height) not in ((None, None), sizes[name]):
+        if k is not None and (k.width, k.height) not in ((None, None), info.size):
             k = None
         if k is None and conf.intrinsics == "reference":
             raise SatsfmError(f"{name}: no usable intrinsics in reference/ (--intrinsics reference)")
         spec = colmap.CameraSpec.from_wriva(k) if k is not None else None
-        key = ("known", spec) if spec is not None else ("estimated", sizes[name], _exif_camera(site.image_dir / name))
+        key = ("known", spec) if spec is not None else ("estimated", info.size, info.exif_camera)
         groups.setdefault(key, []).append(name)
         specs[key] = spec
     return [(specs[key], group) for key, group in groups.items()]
@@ -172,7 +171,8 @@ def run(
     write_json(sfm_dir / "config.json", {"site": str(Path(site_dir).resolve()), "sfm": conf.to_dict(),
                                          "num_priors": len(priors)})  # fmt: skip
     database = sfm_dir / "database.db"
-    names, unreadable, sizes = _readable_images(site)
+    infos, unreadable = _inspect_images(site)
+    names = list(infos)
     if not names:
         raise SatsfmError(f"site {site.root}: none of its {len(site.image_paths)} images can be read")
     for name in unreadable:
@@ -183,7 +183,7 @@ def run(
 
     with colmap.colmap_log_to(sfm_dir / "logs"):
         t0 = time.perf_counter()
-        groups = camera_groups(site, names, sizes, conf)
+        groups = camera_groups(site, infos, conf)
         if not steps.is_done("features"):
             database.unlink(missing_ok=True)
             with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
