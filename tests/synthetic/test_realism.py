@@ -10,6 +10,8 @@ import pytest
 from satsfm.crossview.bev import BevGrid, ground_to_bev, masked_ncc, overhead_to_bev
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.geo.raster import GeoRaster
+from satsfm.io.wriva import read_metadata
+from satsfm.sfm.colmap import CameraSpec
 from satsfm.synthetic.config import SynthConfig
 from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene, synthesize_site
 from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
@@ -134,13 +136,14 @@ def test_colmap_reconstructs_a_40_image_campus_path(tmp_path):
     import pycolmap
 
     site = synthesize_site(SynthConfig(scenario="campus", n_images=40, loop_fraction=0.45, seed=0), tmp_path / "site")
-    record, conf = load_site_record(site)
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
+    record, _ = load_site_record(site)
+    # the camera as the reference JSON states it, turned into COLMAP's pixel convention by satsfm
+    spec = CameraSpec.from_wriva(read_metadata(next((site / "reference").glob("*.json"))).intrinsics)
     pycolmap.logging.minloglevel = 2
     db = tmp_path / "database.db"
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
-    reader.camera_params = f"{camera.fx},{camera.fy},{camera.cx + 0.5},{camera.cy + 0.5}"  # COLMAP: centre at 0.5
+    reader.camera_model = spec.model
+    reader.camera_params = ",".join(map(str, spec.params))
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = 2
     pycolmap.extract_features(db, site / "ground", camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
