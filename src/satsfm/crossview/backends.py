@@ -86,11 +86,6 @@ def register(name: str) -> Callable:
     return decorate
 
 
-def backend_names() -> list[str]:
-    _load_builtin()
-    return sorted(_REGISTRY)
-
-
 def make_backend(name: str, **settings) -> Backend:
     _load_builtin()
     if name not in _REGISTRY:
