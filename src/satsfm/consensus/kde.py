@@ -57,10 +57,6 @@ class Hypotheses:
     east_north_m: np.ndarray  # (N, K, 2)
     heading_deg: np.ndarray  # (N, K)
 
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.heading_deg.shape
-
 
 @dataclass(frozen=True)
 class Similarity2d:
