@@ -70,9 +70,11 @@ def test_two_zones_give_two_submodels(tmp_path):
     zones_of = [{record["images"][Path(n).stem]["zone"] for n in s.names} for s in result.submodels]
     print(f"  zones per submodel {zones_of}, {result.summary['num_registered']}/120 registered")
     assert all(len(z) == 1 for z in zones_of)  # no submodel spans both zones
-    # Not yet met: one submodel per zone. Weak views at the random blocks' corners split each loop
-    # into 2-3 submodels (5 in all at 120 images, one of them a bad 24-image model); see issue 4's note.
-    assert result.summary["num_registered"] >= 108
+    # Not yet met: one submodel per zone. Zone 0 maps into one (55 images, registration at >= 12 inliers and
+    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6): corner views with
+    # fewer matches still break its loop, and one of them is a bad 24-image model; see issue 4's note.
+    assert len(result.submodels) <= 4
+    assert result.summary["num_registered"] >= 110
 
 
 def _shared_points(conf: SynthConfig, step_px: int = 16, max_depth_m: float = 30.0) -> dict[tuple[str, str], int]:

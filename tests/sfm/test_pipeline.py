@@ -102,6 +102,8 @@ def test_bad_input_gives_one_line_errors(tmp_path, capsys):
     assert err == [f"satsfm: error: site {tmp_path / 'junk'}: none of its 1 images can be read"]
     with pytest.raises(SatsfmError, match="intrinsics must be one of"):
         sfm.run(tmp_path / "junk", tmp_path / "out", sfm.SfmConfig(intrinsics="exif"))
+    with pytest.raises(SatsfmError, match=r"abs_pose_min_inlier_ratio must be in \[0, 1\], got 1.5"):
+        sfm.run(tmp_path / "junk", tmp_path / "out", sfm.SfmConfig(abs_pose_min_inlier_ratio=1.5))
 
 
 def test_images_without_intrinsics_get_an_estimated_camera(campus_walk, tmp_path):

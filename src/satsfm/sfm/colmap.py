@@ -197,6 +197,7 @@ def incremental_mapping(
     options.mapper.init_min_tri_angle = conf.init_min_tri_angle_deg
     options.mapper.init_max_forward_motion = conf.init_max_forward_motion
     options.mapper.abs_pose_min_num_inliers = conf.abs_pose_min_num_inliers
+    options.mapper.abs_pose_min_inlier_ratio = conf.abs_pose_min_inlier_ratio
     # Cameras stay as given: known intrinsics are right, and a focal refined on the first weak pairs of a
     # forward walk drifts (Lund: 1035 px -> 388..2071 px, 2 of 29 images registered); estimated
     # cameras are calibrated on a first model instead (``self_calibrate``).

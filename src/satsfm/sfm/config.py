@@ -53,8 +53,11 @@ class SfmConfig:
     init_min_tri_angle_deg: float = 4.0
     init_max_forward_motion: float = 0.99
     """COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences."""
-    abs_pose_min_num_inliers: int = 20
-    """Registration of a new image (COLMAP: 30); verified pairs already have >= 30 inliers at ratio 0.6."""
+    abs_pose_min_num_inliers: int = 12
+    abs_pose_min_inlier_ratio: float = 0.15
+    """Registration of a new image (COLMAP: 30 inliers at ratio 0.25): verified pairs already have >= 30
+    inliers at ratio 0.6, and where a walk turns a corner the next image sees few of the triangulated
+    points (two-zones, 120 images: 20 / 0.25 leave 5 submodels, 12 / 0.15 leave 4, zone 0 in one)."""
     self_calibrate: bool = True
     """Estimated cameras: map once with the focal prior fixed, refine the cameras on the largest model
     by bundle adjustment, then map again with them (Lund: 2 -> 29 of 29 images registered)."""
@@ -71,8 +74,9 @@ class SfmConfig:
                      "min_num_inliers", "ransac_max_trials", "min_model_size"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise SatsfmError(f"sfm {name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.min_inlier_ratio <= 1.0:
-            raise SatsfmError(f"sfm min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+        for name in ("min_inlier_ratio", "abs_pose_min_inlier_ratio"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise SatsfmError(f"sfm {name} must be in [0, 1], got {getattr(self, name)}")
         return self
 
     def to_dict(self) -> dict:

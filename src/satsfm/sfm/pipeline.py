@@ -56,7 +56,7 @@ STEP_SETTINGS = {
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
     "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
     "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
-                "abs_pose_min_num_inliers", "self_calibrate"),
+                "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate"),
 }  # fmt: skip
 
 
