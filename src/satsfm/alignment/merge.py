@@ -24,6 +24,11 @@ class PlacedPart:
     rotation: np.ndarray  # 3x3, ENU from model
     translation: np.ndarray  # (3,)
 
+    def place(self, image: pycolmap.Image) -> tuple[np.ndarray, np.ndarray]:
+        """One of the part's images in ENU: its camera centre and its ``cam_from_enu`` rotation."""
+        centre = self.scale * self.rotation @ image.projection_center() + self.translation
+        return centre, image.cam_from_world().rotation.matrix() @ self.rotation.T
+
 
 def merge_parts(parts: Sequence[PlacedPart]) -> pycolmap.Reconstruction:
     merged = pycolmap.Reconstruction()
@@ -42,8 +47,7 @@ def merge_parts(parts: Sequence[PlacedPart]) -> pycolmap.Reconstruction:
                 merged.add_camera_with_trivial_rig(camera)
                 camera_ids[image.camera_id] = next_camera
                 next_camera += 1
-            rotation = image.cam_from_world().rotation.matrix() @ part.rotation.T
-            centre = part.scale * part.rotation @ image.projection_center() + part.translation
+            centre, rotation = part.place(image)
             keypoints = np.array([p.xy for p in image.points2D]).reshape(-1, 2)
             new = pycolmap.Image(name=image.name, keypoints=keypoints, camera_id=camera_ids[image.camera_id],
                                  image_id=next_image)  # fmt: skip

@@ -27,7 +27,7 @@ from satsfm.alignment.split import AlignConfig, AlignedPart, align_with_splits
 from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
-from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, rot_z_deg
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
 from satsfm.sfm.submodel import Submodel, read_submodel
@@ -83,9 +83,7 @@ def _poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
         placed.append(PlacedPart(rec, names, scale, enu_from_model, translation))
         for idx, is_outlier in zip(part.images, part.outlier, strict=True):
             image = sub.images[idx]
-            colmap_image = by_name[image.name]
-            centre = scale * enu_from_model @ colmap_image.projection_center() + translation
-            cam_from_enu = colmap_image.cam_from_world().rotation.matrix() @ enu_from_model.T
+            centre, cam_from_enu = placed[-1].place(by_name[image.name])
             status = "aligned-outlier" if is_outlier else "aligned"
             confidence = float(np.clip(part.confidence * (0.3 if is_outlier else 1.0), 0.0, 1.0))
             east, north, up = (float(v) for v in centre)
@@ -97,8 +95,7 @@ def _poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
 def _fallback(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
     im = hyps.images[stem]
     top = im.top
-    cam_from_enu = cam_from_enu_from_heading_pitch_roll(top.heading_deg, im.pitch_deg, 0.0)
-    return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, cam_from_enu, 0.5 * im.confidence,
+    return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, im.top_cam_from_enu(), 0.5 * im.confidence,
                      f"crossview-fallback: {reason}", None, None)  # fmt: skip
 
 
@@ -133,10 +130,10 @@ def _baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstr
         m = robust_sim3_to_xy(centres, targets, threshold_m)
         if m is None:
             continue
-        rotation = m[:, :3] / np.linalg.norm(m[:, 0])
-        for name, image, centre_model in zip(names, images, centres, strict=True):
-            centre = m[:, :3] @ centre_model + m[:, 3]
-            cam_from_enu = image.cam_from_world().rotation.matrix() @ rotation.T
+        scale = float(np.linalg.norm(m[:, 0]))
+        part = PlacedPart(rec, frozenset(names), scale, m[:, :3] / scale, m[:, 3])
+        for name, image in zip(names, images, strict=True):
+            centre, cam_from_enu = part.place(image)
             poses[Path(name).stem] = ImagePose(Path(name).stem, float(centre[0]), float(centre[1]), float(centre[2]),
                                                cam_from_enu, 0.5, "baseline-aligned", sub.id, None)  # fmt: skip
     return poses
@@ -150,8 +147,6 @@ def _write_submission(pred_dir: Path, poses: dict[str, ImagePose], hyps: Hypothe
 
 
 def _geojson(poses: dict[str, ImagePose], hyps: HypothesisSet) -> dict:
-    from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
-
     features = []
     for stem, pose in sorted(poses.items()):
         lat, lon, _ = hyps.frame.lla_from_enu([pose.east_m, pose.north_m, 0.0])

@@ -16,8 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from satsfm.consensus.kde import ConsensusConfig, ConsensusResult, Hypotheses, Similarity2d, consensus
-from satsfm.geo.angles import wrap_deg
+from satsfm.consensus.kde import (
+    ConsensusConfig,
+    ConsensusResult,
+    Hypotheses,
+    Similarity2d,
+    consensus,
+    hypothesis_residuals_m,
+)
 
 
 @dataclass(frozen=True)
@@ -45,17 +51,6 @@ class AlignedPart:
     """True when the images stay with the parent's similarity because their own part was unreliable."""
 
 
-def image_residuals_m(sim: Similarity2d, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
-                      max_turn_deg: float) -> np.ndarray:  # fmt: skip
-    """Per image, the distance from where ``sim`` puts it to its nearest hypothesis with a heading within
-    ``max_turn_deg`` of the one ``sim`` gives it (inf when there is none)."""
-    p, h = hyps.east_north_m, hyps.heading_deg
-    dist = np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1)
-    turn = np.abs(wrap_deg(h - sim.heading_deg(yaw_deg)[:, None]))
-    dist = np.where(np.isfinite(dist) & (turn <= max_turn_deg), dist, np.inf)
-    return dist.min(axis=1)
-
-
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
                       path: str = "0", depth: int = 0) -> list[AlignedPart]:  # fmt: skip
     """Align a levelled submodel, splitting off outliers recursively (see the module docstring)."""
@@ -72,7 +67,8 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
         return [AlignedPart(path, images, result.similarity, result.confidence, result.reason,
                             np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
-    residual = image_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
+    # per image, the distance to its nearest hypothesis with a heading that agrees
+    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg).min(axis=1)
     outlier = residual > conf.outlier_threshold_m
     if outlier.sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
         return [AlignedPart(path, images, sim, result.confidence, "ok", outlier)]

@@ -96,6 +96,15 @@ def rot_cw(angle_deg: float) -> np.ndarray:
     return rot_z_deg(-angle_deg)[:2, :2]
 
 
+def hypothesis_residuals_m(sim: Similarity2d, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
+                           max_turn_deg: float) -> np.ndarray:  # fmt: skip
+    """``(N, K)``: how far hypothesis k of image i lies from where ``sim`` puts the image; inf where the
+    hypothesis is missing or its heading is more than ``max_turn_deg`` off the one ``sim`` gives."""
+    dist = np.linalg.norm(hyps.east_north_m - sim.apply(q)[:, None, :], axis=-1)
+    turn = np.abs(wrap_deg(hyps.heading_deg - sim.heading_deg(yaw_deg)[:, None]))
+    return np.where(np.isfinite(dist) & (turn <= max_turn_deg), dist, np.inf)
+
+
 def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
     return ConsensusResult(None, np.full(n, -1), 0.0, False, reason, diagnostics)
 
@@ -227,9 +236,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         if len(idx) < conf.min_inliers:
             break
         sim = _refit(q[idx], p[idx, chosen[idx]], h[idx, chosen[idx]] - alpha[idx], conf)
-        residual = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
-        turn = np.where(valid, np.abs(wrap_deg(h - sim.heading_deg(alpha)[:, None])), np.inf)
-        residual[turn > 3 * conf.rotation_bandwidth_deg] = np.inf
+        residual = hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg)
         chosen = np.where(residual.min(axis=1) <= conf.inlier_delta_m, residual.argmin(axis=1), -1)
 
     # 5. confidence at the refined consensus

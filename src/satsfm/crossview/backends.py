@@ -70,9 +70,17 @@ class SearchArea:
 
 
 class Backend(Protocol):
+    """Keeps every constructor setting as an attribute of the same name (``backend_settings`` reads them)."""
+
     name: str
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
+
+
+def backend_settings(backend: Backend) -> dict:
+    """What a backend was built with, and whether it is a simulation (recorded with its hypotheses)."""
+    settings = {name: getattr(backend, name) for name in inspect.signature(type(backend)).parameters}
+    return {"simulation": bool(getattr(backend, "simulation", False)), **settings}
 
 
 _REGISTRY: dict[str, Callable[..., Backend]] = {}

@@ -139,13 +139,6 @@ class ClassicalBackend:
         self.min_peak_separation_m, self.fine_radius_m = min_peak_separation_m, fine_radius_m
         self._satellites: dict[tuple[int, float], _Satellite] = {}
 
-    def settings(self) -> dict:
-        return {"top_k": self.top_k, "camera_height_m": self.camera_height_m, "near_m": self.near_m,
-                "far_m": self.far_m, "half_width_m": self.half_width_m,
-                "coarse_resolution_m": self.coarse_resolution_m, "heading_step_deg": self.heading_step_deg,
-                "pitch_candidates_deg": list(self.pitch_candidates_deg), "default_hfov_deg": self.default_hfov_deg,
-                "min_peak_separation_m": self.min_peak_separation_m, "fine_radius_m": self.fine_radius_m}  # fmt: skip
-
     def _radius_px(self, resolution_m: float) -> int:
         return int(np.ceil(self.far_m / resolution_m))
 

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from satsfm.errors import SatsfmError
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
@@ -47,6 +49,10 @@ class ImageHypotheses:
     @property
     def top(self) -> Hypothesis | None:
         return self.hypotheses[0] if self.hypotheses else None
+
+    def top_cam_from_enu(self) -> np.ndarray:
+        """The camera rotation the top-1 hypothesis stands for: its heading, the image's pitch, no roll."""
+        return cam_from_enu_from_heading_pitch_roll(self.top.heading_deg, self.pitch_deg, 0.0)
 
 
 @dataclass(frozen=True)
@@ -97,9 +103,8 @@ def write_top1_submission(pred_dir: str | Path, hyps: HypothesisSet) -> list[Pat
         top = im.top
         if top is None:
             raise SatsfmError(f"image {stem} has no cross-view hypothesis, not even a fallback")
-        cam_from_enu = cam_from_enu_from_heading_pitch_roll(top.heading_deg, im.pitch_deg, 0.0)
         status = f"crossview-{hyps.backend}" + ("" if im.status == "ok" else f" {im.status}")
-        pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, cam_from_enu, confidence=im.confidence,
+        pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, im.top_cam_from_enu(), confidence=im.confidence,
                                     status=status)  # fmt: skip
         paths.append(write_prediction(pred_dir, pred))
     return paths

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from satsfm.crossview.backends import Query, SearchArea, make_backend
+from satsfm.crossview.backends import Query, SearchArea, backend_settings, make_backend
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
@@ -85,7 +85,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: CrossviewConfig | None 
         meta = read_metadata(ref_path) if ref_path is not None else None
         query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta)
         images[path.stem] = backend.localize(query, area)
-    meta = backend.settings() if hasattr(backend, "settings") else {}
+    meta = backend_settings(backend)
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, meta)
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)

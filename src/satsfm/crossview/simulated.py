@@ -72,6 +72,7 @@ def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> RigidMoti
 @register(NAME)
 class SimulatedBackend:
     name = NAME
+    simulation = True
 
     def __init__(self, *, top_k: int = 5, outlier_rate: float = 0.2, doppel_rate: float = 0.0,
                  sigma_m: float = 3.0, sigma_deg: float = 5.0, topk_recall: float = 0.5,
@@ -83,11 +84,6 @@ class SimulatedBackend:
         self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
         self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
         self._motion: RigidMotion2d | None = None
-
-    def settings(self) -> dict:
-        return {"simulation": True, "top_k": self.top_k, "outlier_rate": self.outlier_rate,
-                "doppel_rate": self.doppel_rate, "sigma_m": self.sigma_m, "sigma_deg": self.sigma_deg,
-                "topk_recall": self.topk_recall, "seed": self.seed}  # fmt: skip
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         if query.reference is None:

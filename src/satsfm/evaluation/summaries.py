@@ -6,7 +6,7 @@ Variants (PIPELINE section 7), every error in the challenge metric's frame:
 - ``robust``: the consensus-implied pose where the image is in an aligned part, else its top-1;
 - ``faildet``: ``robust`` restricted to images in reliable parts that agree with them (status ``aligned``);
 - ``sfm_all``: the aligned SfM pose of every image in an aligned part; ``sfm_valid``: the same on the
-  *valid* images, those whose top-1 lies within the outlier threshold of their aligned pose (and
+  *valid* images, those whose top-1 lies within the run's outlier threshold of their aligned pose (and
   ``satgnd_valid``: the top-1 of those images);
 - ``baseline``: the submodels aligned to the top-1s by pycolmap's robust Sim3.
 
@@ -38,8 +38,6 @@ from satsfm.io.submission import Prediction, read_predictions
 from satsfm.io.wriva import WrivaExtrinsics
 
 log = logging.getLogger(__name__)
-
-VALID_THRESHOLD_M = 15.0
 
 
 def _score(site: str, refs: Mapping[str, WrivaExtrinsics], preds: Mapping[str, Prediction]) -> CvglScore | None:
@@ -78,7 +76,9 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
         if not folder.is_dir():
             raise SatsfmError(f"{out_dir}: no {name} predictions in {folder}; run `satsfm run` (or align) first")
     final, top1, baseline = (read_predictions(f) for f in folders.values())
-    frame = LocalEnu(refs[min(refs)].lat_deg, refs[min(refs)].lon_deg, 0.0)
+    alignment = read_json_object(out_dir / "aligned" / "alignment.json")
+    enu = LocalEnu.from_dict(read_json_object(out_dir / "aligned" / "origin.json"))
+    valid_threshold_m = alignment["config"]["outlier_threshold_m"]
 
     aligned = {s: p for s, p in final.items() if (p.status or "").startswith("aligned")}
     robust = {s: aligned.get(s, top1.get(s)) for s in final if s in aligned or s in top1}
@@ -86,9 +86,9 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     valid = []
     for stem, pose in aligned.items():
         if stem in top1:
-            a = frame.enu_from_lla(pose.lat_deg, pose.lon_deg, 0.0)
-            b = frame.enu_from_lla(top1[stem].lat_deg, top1[stem].lon_deg, 0.0)
-            if np.linalg.norm(a - b) <= VALID_THRESHOLD_M:
+            a = enu.enu_from_lla(pose.lat_deg, pose.lon_deg, 0.0)
+            b = enu.enu_from_lla(top1[stem].lat_deg, top1[stem].lon_deg, 0.0)
+            if np.linalg.norm(a - b) <= valid_threshold_m:
                 valid.append(stem)
     scores = {
         "ours": _score(site.name, refs, top1), "robust": _score(site.name, refs, robust),
@@ -99,11 +99,8 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     }  # fmt: skip
 
     sfm_summary = read_json_object(out_dir / "sfm" / "summary.json")
-    alignment = read_json_object(out_dir / "aligned" / "alignment.json")
     consensus = read_json_object(out_dir / "consensus" / "summary.json")
     merged = pycolmap.Reconstruction(out_dir / "aligned" / "model")
-    origin = read_json_object(out_dir / "aligned" / "origin.json")
-    enu = LocalEnu.from_dict(origin)
     largest = sfm_summary["submodels"][0]["path"] if sfm_summary["submodels"] else None
     unaligned = pycolmap.Reconstruction(out_dir / "sfm" / largest) if largest else None
     merged_parts = {p["part"] for p in alignment["parts"] if p["similarity"] is not None and

@@ -137,8 +137,7 @@ def image_names_by_id(db: pycolmap.Database) -> dict[int, str]:
 
 def read_verified_pairs(database: Path, min_num_inliers: int) -> list[VerifiedPair]:
     """Pairs whose verified geometry has at least ``min_num_inliers`` inliers, names ordered."""
-    db = pycolmap.Database.open(database)
-    try:
+    with pycolmap.Database.open(database) as db:
         names = image_names_by_id(db)
         pair_ids, geometries = db.read_two_view_geometries()
         out = []
@@ -156,31 +155,23 @@ def read_verified_pairs(database: Path, min_num_inliers: int) -> list[VerifiedPa
             config = pycolmap.TwoViewGeometryConfiguration(tvg.config).name
             out.append(VerifiedPair((a, b), matches, config, yaw))
         return sorted(out, key=lambda p: p.names)
-    finally:
-        db.close()
 
 
 def remove_pairs(database: Path, pairs: Sequence[Pair]) -> None:
     """Delete the verified geometry (and so the mapper's edge) of ``pairs``; raw matches stay."""
     if not pairs:
         return
-    db = pycolmap.Database.open(database)
-    try:
+    with pycolmap.Database.open(database) as db:
         ids = {name: i for i, name in image_names_by_id(db).items()}
         for a, b in pairs:
             db.delete_two_view_geometry(ids[a], ids[b])
-    finally:
-        db.close()
 
 
 def read_descriptors(database: Path) -> dict[str, np.ndarray]:
     """SIFT descriptors ``(N, 128)`` float32 per image name."""
-    db = pycolmap.Database.open(database)
-    try:
+    with pycolmap.Database.open(database) as db:
         return {im.name: np.asarray(db.read_descriptors(im.image_id).to_float().data, dtype=np.float32)
                 for im in db.read_all_images()}  # fmt: skip
-    finally:
-        db.close()
 
 
 def incremental_mapping(
@@ -216,8 +207,7 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction) -> dict[int, li
     options.refine_extra_params = True
     options.refine_principal_point = False
     pycolmap.bundle_adjustment(rec, options)
-    db = pycolmap.Database.open(database)
-    try:
+    with pycolmap.Database.open(database) as db:
         calibrated = {}
         for camera in db.read_all_cameras():
             if camera.camera_id in rec.cameras:
@@ -225,5 +215,3 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction) -> dict[int, li
                 db.update_camera(camera)
                 calibrated[camera.camera_id] = [float(v) for v in camera.params]
         return calibrated
-    finally:
-        db.close()

@@ -15,12 +15,13 @@ Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,6 +130,10 @@ def read_priors(path: str | Path) -> dict[str, PosePrior]:
         raise SatsfmError(f"{path}: priors need east_m, north_m, heading_deg per image ({exc})") from None
 
 
+def _digest(data: object) -> str:
+    return hashlib.sha1(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
 class _Steps:
     """Which steps are done, with the settings they ran with (``steps.json``)."""
 
@@ -140,7 +145,7 @@ class _Steps:
             settings = {k: getattr(conf, k) for k in STEP_SETTINGS[step]}
             if step in ("pairs", "prune"):
                 settings["priors"] = priors_key
-            self.keys[step] = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+            self.keys[step] = _digest(settings)
         stale = next((s for s in STEPS if self.done.get(s) != self.keys[s]), None)
         if stale is not None:  # a step that must rerun invalidates every later one
             for s in STEPS[STEPS.index(stale) :]:
@@ -166,8 +171,7 @@ def run(
     sfm_dir = Path(out_dir) / "sfm"
     sfm_dir.mkdir(parents=True, exist_ok=True)
     priors = dict(priors or {})
-    priors_key = hashlib.sha1(json.dumps({k: vars(v) for k, v in sorted(priors.items())}).encode()).hexdigest()[:16]
-    steps = _Steps(sfm_dir, conf, priors_key)
+    steps = _Steps(sfm_dir, conf, _digest({k: vars(v) for k, v in priors.items()}))
     write_json(sfm_dir / "config.json", {"site": str(Path(site_dir).resolve()), "sfm": conf.to_dict(),
                                          "num_priors": len(priors)})  # fmt: skip
     database = sfm_dir / "database.db"
@@ -181,60 +185,51 @@ def run(
     counts: dict[str, int] = {}
     progress = tqdm(total=len(STEPS), desc="sfm", unit="step", leave=False, disable=None)
 
+    @contextlib.contextmanager
+    def timed(step: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        yield
+        timings[f"{step}_s"] = time.perf_counter() - t0
+        progress.update()
+
     with colmap.colmap_log_to(sfm_dir / "logs"):
-        t0 = time.perf_counter()
-        groups = camera_groups(site, infos, conf)
-        if not steps.is_done("features"):
-            database.unlink(missing_ok=True)
-            with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
-                colmap.extract_features(database, site.image_dir, groups, conf, bar.update)
-            steps.mark("features")
-        timings["features_s"] = time.perf_counter() - t0
-        progress.update()
+        with timed("features"):
+            groups = camera_groups(site, infos, conf)
+            if not steps.is_done("features"):
+                database.unlink(missing_ok=True)
+                with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
+                    colmap.extract_features(database, site.image_dir, groups, conf, bar.update)
+                steps.mark("features")
 
-        t0 = time.perf_counter()
         pairs_path = sfm_dir / "pairs.txt"
-        if not steps.is_done("pairs"):
-            write_pairs(pairs_path, select_pairs(database, names, conf, priors))
-            steps.mark("pairs")
-        counts["pairs"] = len(read_pairs(pairs_path))
-        timings["pairs_s"] = time.perf_counter() - t0
-        progress.update()
+        with timed("pairs"):
+            if not steps.is_done("pairs"):
+                write_pairs(pairs_path, select_pairs(database, names, conf, priors))
+                steps.mark("pairs")
+            counts["pairs"] = len(read_pairs(pairs_path))
 
-        t0 = time.perf_counter()
-        if not steps.is_done("matches"):
-            colmap.match_pairs(database, pairs_path, conf)
-            steps.mark("matches")
-        timings["matches_s"] = time.perf_counter() - t0
-        progress.update()
+        with timed("matches"):
+            if not steps.is_done("matches"):
+                colmap.match_pairs(database, pairs_path, conf)
+                steps.mark("matches")
 
-        t0 = time.perf_counter()
         pruned_path = sfm_dir / "pruned_pairs.json"
-        if not steps.is_done("prune"):
-            verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
-            pruned = prune_pairs(verified, conf, priors)
-            colmap.remove_pairs(database, [p.names for p in pruned])
-            write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned]})
-            steps.mark("prune")
-        pruned_record = read_json_object(pruned_path)
-        counts["verified_pairs"] = pruned_record["verified"]
-        counts["pruned_pairs"] = len(pruned_record["pruned"])
-        timings["prune_s"] = time.perf_counter() - t0
-        progress.update()
+        with timed("prune"):
+            if not steps.is_done("prune"):
+                verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
+                pruned = prune_pairs(verified, conf, priors)
+                colmap.remove_pairs(database, [p.names for p in pruned])
+                write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned]})
+                steps.mark("prune")
+            pruned_record = read_json_object(pruned_path)
+            counts["verified_pairs"] = pruned_record["verified"]
+            counts["pruned_pairs"] = len(pruned_record["pruned"])
 
-        t0 = time.perf_counter()
-        if not steps.is_done("mapping"):
-            _map(
-                database,
-                site,
-                sfm_dir,
-                conf,
-                len(names),
-                calibrate=conf.self_calibrate and any(spec is None for spec, _ in groups),
-            )
-            steps.mark("mapping")
-        timings["mapping_s"] = time.perf_counter() - t0
-        progress.update()
+        with timed("mapping"):
+            if not steps.is_done("mapping"):
+                calibrate = conf.self_calibrate and any(spec is None for spec, _ in groups)
+                _map(database, site, sfm_dir, conf, len(names), calibrate=calibrate)
+                steps.mark("mapping")
     progress.close()
 
     submodels = tuple(read_submodel(d) for d in _submodel_dirs(sfm_dir))
