@@ -128,10 +128,14 @@ def _crossview_config(args: argparse.Namespace):
 
 def _cmd_crossview(args: argparse.Namespace) -> int:
     from satsfm.crossview.pipeline import run
+    from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodels
 
-    hyps = run(args.site_dir, args.out, _crossview_config(args))
+    has_sfm = (Path(args.out) / "sfm" / "summary.json").exists()
+    gravity = gravity_pitch_roll_deg(read_submodels(args.out)) if has_sfm else {}
+    hyps = run(args.site_dir, args.out, _crossview_config(args), gravity=gravity)
     label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
-    print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each; "
+    print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each "
+          f"({len(gravity)} with pitch and roll from {Path(args.out) / 'sfm'}); "
           f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
     return 0
 

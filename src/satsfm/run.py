@@ -1,7 +1,9 @@
 """``satsfm run``: every stage in order on one site, resumable stage by stage.
 
-Cross-view hypotheses, SfM submodels (optionally with the hypotheses as pose priors: spatial pairs and
-geo pruning of doppelganger edges), consensus and alignment, then, when the site has reference
+SfM submodels, then cross-view hypotheses with each registered image's pitch and roll from its
+submodel's gravity (or, with ``priors_for_sfm``, cross-view first, searching pitch, and its hypotheses
+handed to SfM as pose priors: spatial pairs and geo pruning of doppelganger edges), consensus and
+alignment, then, when the site has reference
 metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and plots).
 The resolved settings go to ``OUT/config.json``; each stage skips what it already finished; the last
 step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
@@ -26,6 +28,7 @@ from satsfm.io.site import load_site
 from satsfm.sfm import SfmConfig
 from satsfm.sfm import run as sfm_run
 from satsfm.sfm.pairs import PosePrior
+from satsfm.sfm.submodel import gravity_pitch_roll_deg
 
 log = logging.getLogger(__name__)
 
@@ -53,12 +56,20 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "config.json", {"site": str(site.root.resolve()), **asdict(conf)})
     timings = {}
-    t0 = time.perf_counter()
-    hyps = crossview_run(site.root, out_dir, conf.crossview)
-    timings["crossview_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps) if conf.priors_for_sfm else None)
-    timings["sfm_s"] = time.perf_counter() - t0
+    if conf.priors_for_sfm:
+        t0 = time.perf_counter()
+        hyps = crossview_run(site.root, out_dir, conf.crossview)
+        timings["crossview_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
+        timings["sfm_s"] = time.perf_counter() - t0
+    else:
+        t0 = time.perf_counter()
+        sfm = sfm_run(site.root, out_dir, conf.sfm)
+        timings["sfm_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        crossview_run(site.root, out_dir, conf.crossview, gravity=gravity_pitch_roll_deg(sfm.submodels))
+        timings["crossview_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     align_run(out_dir, conf.align)
     timings["align_s"] = time.perf_counter() - t0

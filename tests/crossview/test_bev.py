@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from satsfm.crossview.bev import BevGrid, ground_to_bev, masked_ncc, overhead_to_bev
+from satsfm.crossview.bev import BevGrid, excess_green, ground_to_bev, horizon_rows, masked_ncc, overhead_to_bev
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 
 GSD_M = 0.1
@@ -61,3 +61,25 @@ def test_masked_ncc_is_one_for_affine_copies_and_nan_when_flat():
     assert masked_ncc(a, -a, mask) == pytest.approx(-1.0)
     assert np.isnan(masked_ncc(a, np.zeros_like(a), mask))
     assert np.isnan(masked_ncc(a, a, np.zeros_like(mask)))
+
+
+def test_horizon_rows_follow_pitch_and_roll():
+    K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
+    assert np.allclose(horizon_rows(K, 0.0, 0.0, 640), 239.5)
+    assert np.allclose(horizon_rows(K, -6.0, 0.0, 640), 239.5 - 457.0 * np.tan(np.radians(6.0)))
+    rolled = horizon_rows(K, 0.0, 5.0, 640)  # rolled clockwise (right side down): the horizon rises to the right
+    assert rolled[-1] < rolled[0]
+    assert np.degrees(np.arctan2(rolled[0] - rolled[-1], 639.0)) == pytest.approx(5.0, abs=0.01)
+    # every pixel on the horizon looks level
+    from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+
+    R = cam_from_enu_from_heading_pitch_roll(0.0, -3.0, 2.0)
+    u = np.arange(0, 640, 80.0)
+    rays = np.linalg.inv(K) @ np.stack([u, horizon_rows(K, -3.0, 2.0, 640)[u.astype(int)], np.ones_like(u)])
+    assert np.allclose((R.T @ rays)[2], 0.0, atol=1e-9)
+
+
+def test_excess_green_separates_grass_from_paving_at_any_brightness():
+    grass, paving = np.array([[[60, 140, 50]]], float), np.array([[[150, 140, 130]]], float)
+    for gain in (0.5, 1.0, 1.6):
+        assert excess_green(gain * grass)[0, 0] > 0.4 and abs(excess_green(gain * paving)[0, 0]) < 0.05

@@ -1,4 +1,5 @@
-"""The classical matcher recovers a camera on flat textured ground exactly, whatever the heading."""
+"""The classical matcher recovers a camera on flat textured ground (grass and paving) exactly, whatever the
+heading; its ground mask keeps the ground below a facade."""
 
 import cv2
 import numpy as np
@@ -17,19 +18,24 @@ from .test_bev import _ground_image
 K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
 
 
+GRASS_RGB, PAVING_RGB = np.array([60.0, 140.0, 50.0]), np.array([150.0, 140.0, 130.0])
+
+
 @pytest.fixture(scope="module")
 def plane(tmp_path_factory):
-    """A smooth random texture on [-40, 40]^2 m: 0.1 m for the camera, a 0.5 m UTM ortho of it."""
+    """Grass and paving in smooth random patches on [-40, 40]^2 m: RGB at 0.1 m for the camera, a 0.5 m
+    UTM ortho of it."""
     from tests.conftest import write_geotiff
 
     root = tmp_path_factory.mktemp("plane")
     rng = np.random.default_rng(5)
-    texture = cv2.GaussianBlur(rng.uniform(0, 255, (800, 800)).astype(np.float32), (0, 0), 15.0)
-    texture = np.clip((texture - texture.mean()) * 3 + 128, 0, 255)
+    blend = cv2.GaussianBlur(rng.uniform(0, 1, (800, 800)).astype(np.float32), (0, 0), 15.0)
+    blend = np.clip((blend - blend.mean()) / (4 * blend.std()) + 0.5, 0, 1)[..., None]  # std 0.25
+    texture = (blend * GRASS_RGB + (1 - blend) * PAVING_RGB).astype(np.float32)
     px_from_xy = np.array([[10.0, 0, 399.5], [0, -10.0, 399.5]])
     ortho = cv2.resize(texture, (160, 160), interpolation=cv2.INTER_AREA).astype(np.uint8)
-    write_geotiff(root / "maxar" / "r.tif", ortho[None], crs="EPSG:32618", origin_xy=(336000.0, 4336040.0),
-                  pixel_size=0.5)  # fmt: skip
+    write_geotiff(root / "maxar" / "r.tif", np.moveaxis(ortho, -1, 0), crs="EPSG:32618",
+                  origin_xy=(336000.0, 4336040.0), pixel_size=0.5)  # fmt: skip
     raster = GeoRaster(root / "maxar" / "r.tif")
     frame = site_frame([raster])
     return root, texture, px_from_xy, SearchArea(root, frame, (raster,), tuple(tile_raster(raster, 0, frame)))
@@ -40,10 +46,9 @@ def plane(tmp_path_factory):
 )
 def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
     root, texture, px_from_xy, area = plane
-    rgb = np.repeat(_ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K,
-                                  (640, 480))[..., None], 3, axis=2)  # fmt: skip
+    rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
     path = tmp_path / "g.png"
-    cv2.imwrite(str(path), np.clip(rgb, 0, 255).astype(np.uint8))
+    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
     backend = make_backend("classical", top_k=3, pitch_candidates_deg=(pitch_deg - 2.0, pitch_deg, pitch_deg + 2.0))
     result = backend.localize(Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480)), area)
     raster = area.rasters[0]
@@ -72,23 +77,26 @@ def test_unreadable_image_gets_a_flagged_fallback(plane, tmp_path):
 
 
 def test_ground_mask_keeps_the_ground_below_a_facade():
+    """A pink facade reaching 10 rows below the horizon (row 60 at pitch 0), grey paving at the camera's
+    feet, and grass the bottom rows never show: the facade is cut at its base, the grass kept."""
     image = np.zeros((120, 160, 3), np.uint8)
-    image[:60] = (200, 120, 200)  # a pink facade
-    image[60:] = (90, 90, 90)  # grey paving
-    image[60:, 100:] = (40, 140, 40)  # and grass
+    image[:70] = (200, 120, 200)  # the facade (BGR)
+    image[70:] = (90, 90, 90)  # paving
+    image[70:95, 100:] = (40, 140, 40)  # grass, not in the bottom rows
     rng = np.random.default_rng(0)
     image = np.clip(image + rng.normal(0, 4, image.shape), 0, 255).astype(np.uint8)
-    mask = ground_mask(image)
-    assert mask[70:].mean() > 0.95 and mask[:50].mean() < 0.05
+    K_small = np.array([[100.0, 0, 79.5], [0, 100.0, 59.5], [0, 0, 1]])
+    mask = ground_mask(image, K_small, 0.0, 0.0)
+    assert mask[72:].mean() > 0.95
+    assert mask[:68].mean() < 0.02
 
 
 def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_path):
     root, texture, px_from_xy, area = plane
     x_m, y_m, heading_deg, pitch_deg = -5.0, 6.0, 127.0, -6.0
-    rgb = np.repeat(_ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K,
-                                  (640, 480))[..., None], 3, axis=2)  # fmt: skip
+    rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
     path = tmp_path / "g.png"
-    cv2.imwrite(str(path), np.clip(rgb, 0, 255).astype(np.uint8))
+    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
     raster = area.rasters[0]
     lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
     east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
@@ -99,3 +107,27 @@ def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_
         errors[label] = float(np.hypot(top.east_m - east, top.north_m - north))
     print(f"pitch 2 deg wrong: {errors['2 deg wrong']:.2f} m; searched over 4 pitches: {errors['searched']:.2f} m")
     assert errors["searched"] < 0.5 and errors["searched"] < errors["2 deg wrong"]
+
+
+def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
+    """Given an SfM pitch 0.4 deg off, the coarse and fine pitch offsets come back near the true pitch,
+    and the position with them; without the offsets the far ground lands metres off."""
+    root, texture, px_from_xy, area = plane
+    x_m, y_m, heading_deg, pitch_deg = -5.0, 6.0, 127.0, -6.0
+    rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
+    path = tmp_path / "g.png"
+    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    raster = area.rasters[0]
+    lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
+    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480), None, (pitch_deg + 0.4, 0.0))
+    errors, pitches = {}, {}
+    for label, offsets in (("refined", {}), ("fixed", {"gravity_pitch_offsets_deg": (0.0,),
+                                                         "refine_pitch_offsets_deg": (0.0,)})):  # fmt: skip
+        result = make_backend("classical", **offsets).localize(query, area)
+        top = result.hypotheses[0]
+        errors[label], pitches[label] = float(np.hypot(top.east_m - east, top.north_m - north)), result.pitch_deg
+    print(f"SfM pitch 0.4 deg off: refined {errors['refined']:.2f} m at pitch {pitches['refined']:.2f}, "
+          f"fixed {errors['fixed']:.2f} m")  # fmt: skip
+    assert abs(pitches["refined"] - pitch_deg) <= 0.15
+    assert errors["refined"] < 1.0 and errors["refined"] < errors["fixed"]

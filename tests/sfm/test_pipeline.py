@@ -10,7 +10,7 @@ import pytest
 from satsfm import sfm
 from satsfm.cli import main
 from satsfm.errors import SatsfmError
-from satsfm.sfm.submodel import read_submodel
+from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel
 from satsfm.synthetic.generate import load_site_record
 
 from .conftest import centre_errors
@@ -42,6 +42,15 @@ def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
         spread = np.abs((offset - np.median(offset) + 180.0) % 360.0 - 180.0)
         assert spread.max() < 2.0
         assert all(im.tilt_deg < 15.0 for im in sub.images)
+        # pitch and roll about the levelled up: the gravity the cross-view matcher takes
+        if len(sub.images) >= 5:
+            pitch_error = [im.pitch_deg - record["images"][im.name[:-4]]["pitch_deg"] for im in sub.images]
+            roll_error = [im.roll_deg - record["images"][im.name[:-4]]["roll_deg"] for im in sub.images]
+            print(f"  pitch error median {np.median(np.abs(pitch_error)):.2f} deg, "
+                  f"roll {np.median(np.abs(roll_error)):.2f} deg")  # fmt: skip
+            assert np.median(np.abs(pitch_error)) <= 0.5 and np.median(np.abs(roll_error)) <= 0.5
+    gravity = gravity_pitch_roll_deg(result.submodels)
+    assert set(gravity) == {im.name[:-4] for sub in result.submodels for im in sub.images}
     for name in ("cameras.bin", "images.bin", "points3D.bin", "submodel.json"):
         assert (out / "sfm" / "0" / name).exists()
     assert read_submodel(out / "sfm" / "0").names == result.submodels[0].names

@@ -28,9 +28,9 @@ from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
-from satsfm.io.jsonfile import read_json_object, write_json
+from satsfm.io.jsonfile import write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
-from satsfm.sfm.submodel import Submodel, read_submodel
+from satsfm.sfm.submodel import Submodel, read_submodels
 
 log = logging.getLogger(__name__)
 
@@ -169,8 +169,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         if not path.exists():
             raise SatsfmError(f"{out_dir}: no {stage} results ({path} is missing); run `satsfm {stage}` first")
     hyps = read_hypotheses(hyp_path)
-    sfm_summary = read_json_object(sfm_summary_path)
-    submodels = [read_submodel(out_dir / "sfm" / s["path"]) for s in sfm_summary["submodels"]]
+    submodels = read_submodels(out_dir)
     recs = {sub.id: pycolmap.Reconstruction(sub.path) for sub in submodels}
     registered = {Path(n).stem for sub in submodels for n in sub.names}
 

@@ -90,30 +90,65 @@ def overhead_to_bev(
                      borderMode=cv2.BORDER_REFLECT)  # fmt: skip
 
 
-def ground_mask(image_bgr: np.ndarray, *, seed_fraction: float = 0.15, bins: int = 16,
-                min_probability: float = 0.01, work_width: int = 160) -> np.ndarray:  # fmt: skip
-    """Training-free guess of which pixels see the ground: colours like those of the bottom rows (ground
-    close to an upright camera), connected to the bottom edge.
+def horizon_rows(K: np.ndarray, pitch_deg: float, roll_deg: float, width: int) -> np.ndarray:
+    """Row (float, pixel centres at integers) of the horizon in each of ``width`` columns: where rays of
+    a camera with this pitch and roll are level."""
+    up_cam = cam_from_enu_from_heading_pitch_roll(0.0, pitch_deg, roll_deg) @ np.array([0.0, 0.0, 1.0])
+    K_inv = np.linalg.inv(K)
+    u = np.arange(width, dtype=np.float64)
+    # ray(u, v) = K^-1 (u, 0, 1) + v K^-1 (0, 1, 0); level where up . ray = 0
+    base = up_cam @ (K_inv @ np.stack([u, np.zeros_like(u), np.ones_like(u)]))
+    return -base / (up_cam @ K_inv[:, 1])
 
-    On a reduced copy: a ``bins``^3 Lab colour histogram of the bottom ``seed_fraction`` of the rows, each
-    pixel's colour probability under it, pixels above ``min_probability`` opened by 3x3, the components
-    touching the bottom row kept and closed by 5x5. Measured on 12 synthetic campus views against the
-    renderer's ground: precision median 0.96 (10th percentile 0.68), recall median 0.81. Returns bool (H, W).
+
+def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg: float, *,
+                seed_fraction: float = 0.15, bins: int = 16, ground_bias: float = 1.0,
+                work_width: int = 160) -> np.ndarray:  # fmt: skip
+    """Training-free guess of which pixels see the ground, for an upright camera of known pitch and roll.
+
+    Everything above the horizon is not ground, and anything standing taller than the camera reaches
+    above it, so the colours there (facades, sky) are the "not ground" model; the colours of the bottom
+    ``seed_fraction`` of the rows (the ground at the camera's feet) are the "ground" model. On a reduced
+    copy, each pixel below the horizon scores ``log((p_ground + e) / (p_above + e)) + ground_bias`` under
+    ``bins``^3 Lab histograms (colours in neither model lean to ground by the bias), and each column is
+    ground from the bottom edge up to the row that maximises the score summed below it (a free-space
+    boundary: ground never lies above a facade in a column). Measured on 12 synthetic campus views
+    against the renderer's ground: precision median 0.96 (10th percentile 0.94), recall median 0.93
+    (0.85). Returns bool (H, W).
     """
     h, w = image_bgr.shape[:2]
-    work_height = max(8, round(work_width * h / w))
+    scale = work_width / w
+    work_height = max(8, round(h * scale))
     small = cv2.resize(image_bgr, (work_width, work_height), interpolation=cv2.INTER_AREA)
+    horizon = horizon_rows(np.diag([scale, scale, 1.0]) @ K, pitch_deg, roll_deg, work_width)
+    rows = np.arange(work_height)[:, None]
+    above = rows < horizon[None, :]
     lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).astype(np.int64)
     index = (lab * bins) // 256
     flat = (index[..., 0] * bins + index[..., 1]) * bins + index[..., 2]
-    seed = flat[int(work_height * (1.0 - seed_fraction)) :]
-    histogram = np.bincount(seed.ravel(), minlength=bins**3) / seed.size
-    candidate = (histogram[flat] > min_probability).astype(np.uint8)
-    candidate = cv2.morphologyEx(candidate, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    _, components = cv2.connectedComponents(candidate)
-    touching = np.setdiff1d(np.unique(components[-1]), [0])
-    mask = cv2.morphologyEx(np.isin(components, touching).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    seed = (rows >= int(work_height * (1.0 - seed_fraction))) & ~above
+    if not seed.any():
+        return np.zeros((h, w), bool)
+    p_ground = np.bincount(flat[seed], minlength=bins**3) / seed.sum()
+    p_above = np.bincount(flat[above], minlength=bins**3) / max(above.sum(), 1)
+    score = np.log((p_ground[flat] + 1e-3) / (p_above[flat] + 1e-3)) + ground_bias
+    score[above] = -np.inf
+    below = np.cumsum(np.where(above, 0.0, score)[::-1], axis=0)[::-1]  # score summed from each row down
+    below[above] = -np.inf
+    top = np.argmax(below, axis=0)
+    top = np.where(below[top, np.arange(work_width)] > 0, top, work_height)
+    mask = (rows >= top[None, :]).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+
+
+def excess_green(image_rgb: np.ndarray) -> np.ndarray:
+    """The excess-green index ``(2G - R - B) / (R + G + B)`` of an RGB image (float32, (H, W)): vegetation
+    against built surfaces, independent of brightness, so it survives the sun and exposure changes between
+    a ground photo and an ortho that raw gray levels do not."""
+    rgb = image_rgb.astype(np.float32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (2.0 * g - r - b) / (r + g + b + 1.0)
 
 
 def masked_ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:

@@ -2,9 +2,12 @@
 
 Per image (crossview_methods.md sections 2d and 6.3):
 
-1. BEV: inverse perspective mapping of the gray image onto the ground plane (intrinsics, camera
+1. BEV: inverse perspective mapping of a feature image onto the ground plane (intrinsics, camera
    height, pitch and roll from SfM gravity when known, else each of a few candidate pitches), masked
-   to the cells inside the image and within range; zero mean, unit variance inside the mask.
+   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``).
+   The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
+   keeps its contrast across the sun and colour change between ground photo and ortho, where gray
+   levels do not), or gray levels.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    correlated with the satellite over all translations by FFT (masked NCC, Padfield 2012): with the
    template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) / sqrt(((S^2 * M)(t) -
@@ -20,40 +23,42 @@ Score: the peak NCC. Confidence of the top-1: how far it stands above the best p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 import scipy.fft as sfft
 
 from satsfm.crossview.backends import Query, SearchArea, register
-from satsfm.crossview.bev import BevGrid, ground_mask, ground_to_bev
+from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev
 from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
 
 NAME = "classical"
+FEATURES = ("exg", "gray")
 
 
 @dataclass(frozen=True)
 class _Spectra:
     """An overhead image padded by the template radius (reflected), with the FFTs of it and its square."""
 
-    gray: np.ndarray  # padded
+    image: np.ndarray  # padded
     pad: int
     shape_fft: tuple[int, int]
     f_s: np.ndarray
     f_s2: np.ndarray
 
     @classmethod
-    def of(cls, gray: np.ndarray, pad: int) -> _Spectra:
-        g = cv2.copyMakeBorder(gray.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT).astype(np.float64)
+    def of(cls, image: np.ndarray, pad: int) -> _Spectra:
+        g = cv2.copyMakeBorder(image.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT).astype(np.float64)
         size = 2 * pad + 1
         shape = (sfft.next_fast_len(g.shape[0] + size, real=True), sfft.next_fast_len(g.shape[1] + size, real=True))
         return cls(g, pad, shape, sfft.rfft2(g, shape), sfft.rfft2(g * g, shape))
 
     def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Masked NCC with the template centred on every pixel of the unpadded image ``(H, W)``."""
-        h, w = self.gray.shape[0] - 2 * self.pad, self.gray.shape[1] - 2 * self.pad
+        h, w = self.image.shape[0] - 2 * self.pad, self.image.shape[1] - 2 * self.pad
         m = mask.astype(np.float64)
         n = m.sum()
         t = np.where(mask, template - (template * m).sum() / max(n, 1.0), 0.0)
@@ -122,16 +127,44 @@ class _Peak:
     raster_index: int
 
 
+@dataclass
+class _View:
+    """One ground image as the matcher sees it: its feature image, intrinsics, roll, and ground masks
+    (one per pitch, computed when first asked for)."""
+
+    image_bgr: np.ndarray
+    feature: np.ndarray
+    K: np.ndarray
+    roll_deg: float
+    _grounds: dict[float, np.ndarray] = field(default_factory=dict)
+
+    def ground(self, pitch_deg: float) -> np.ndarray:
+        if pitch_deg not in self._grounds:
+            self._grounds[pitch_deg] = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+        return self._grounds[pitch_deg]
+
+
 @register(NAME)
 class ClassicalBackend:
     name = NAME
 
     def __init__(self, *, top_k: int = 5, seed: int = 0, camera_height_m: float = 1.6, near_m: float = 3.0,
-                 far_m: float = 24.0, half_width_m: float = 16.0, coarse_resolution_m: float = 1.0,
+                 far_m: float = 30.0, half_width_m: float = 22.0, coarse_resolution_m: float = 1.0,
                  heading_step_deg: float = 5.0, pitch_candidates_deg: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0),
                  default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
-                 fine_radius_m: float = 4.0) -> None:  # fmt: skip
-        """``seed`` is taken for the common backend interface; this matcher draws nothing at random."""
+                 fine_radius_m: float = 4.0, feature: str = "exg",
+                 gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
+                 refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5)) -> None:  # fmt: skip
+        """``seed`` is taken for the common backend interface; this matcher draws nothing at random.
+        ``feature``: what is correlated, ``exg`` (excess green) or ``gray``. The far ground shifts with
+        the pitch (0.5 deg moves the 30 m row by 7 m), so the coarse sweep tries the SfM pitch plus each of
+        ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
+        ``refine_pitch_offsets_deg``."""
+        if feature not in FEATURES:
+            raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
+        self.feature = feature
+        self.gravity_pitch_offsets_deg = tuple(gravity_pitch_offsets_deg)
+        self.refine_pitch_offsets_deg = tuple(refine_pitch_offsets_deg)
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
         self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
         self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg
@@ -146,14 +179,19 @@ class ClassicalBackend:
         key = (raster_index, resolution_m)
         if key not in self._satellites:
             raster = area.rasters[raster_index]
-            gray = cv2.cvtColor(raster.read_rgb(), cv2.COLOR_RGB2GRAY).astype(np.float32)
+            feature = self._feature(raster.read_rgb())
             scale = float(np.mean(raster.gsd_m)) / resolution_m
             if abs(scale - 1.0) > 1e-6:
-                gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+                feature = cv2.resize(feature, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             px_from_enu = _affine_px_from_enu(raster, area, scale)
-            self._satellites[key] = _Satellite(_Spectra.of(gray, self._radius_px(resolution_m)), px_from_enu,
+            self._satellites[key] = _Satellite(_Spectra.of(feature, self._radius_px(resolution_m)), px_from_enu,
                                                cv2.invertAffineTransform(px_from_enu), scale, resolution_m)  # fmt: skip
         return self._satellites[key]
+
+    def _feature(self, image_rgb: np.ndarray) -> np.ndarray:
+        if self.feature == "exg":
+            return excess_green(image_rgb)
+        return cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
 
     def _template(self, bev: np.ndarray, mask: np.ndarray, heading_deg: float,
                   resolution_m: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
@@ -172,14 +210,14 @@ class ClassicalBackend:
         m = cv2.remap(mask.astype(np.float32), col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.999
         return t, m
 
-    def _bevs(self, gray: np.ndarray, ground: np.ndarray, K: np.ndarray, pitches: list[float], roll_deg: float,
-              resolution_m: float) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    def _bevs(self, view: _View, pitches: list[float], resolution_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per pitch, the BEV and its mask: inside the image and on pixels that look like ground."""
         grid = BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
         out = []
         for p in pitches:
-            bev, inside = ground_to_bev(gray, K, p, roll_deg, self.camera_height_m, grid)
-            on_ground, _ = ground_to_bev(ground.astype(np.float32), K, p, roll_deg, self.camera_height_m, grid)
+            bev, inside = ground_to_bev(view.feature, view.K, p, view.roll_deg, self.camera_height_m, grid)
+            ground = view.ground(p).astype(np.float32)
+            on_ground, _ = ground_to_bev(ground, view.K, p, view.roll_deg, self.camera_height_m, grid)
             out.append((bev, inside & (on_ground > 0.5)))
         return out
 
@@ -195,12 +233,11 @@ class ClassicalBackend:
                 best[better], best_h[better], best_b[better] = ncc[better], heading, b
         return best, best_h, best_b
 
-    def _coarse_peaks(self, area: SearchArea, gray: np.ndarray, ground: np.ndarray, K: np.ndarray,
-                      pitches: list[float], roll_deg: float) -> list[_Peak]:  # fmt: skip
+    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float]) -> list[_Peak]:
         """Each cell's best placement at the coarse resolution, best first, one per distinct place."""
         res = self.coarse_resolution_m
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
-        bevs = self._bevs(gray, ground, K, pitches, roll_deg, res)
+        bevs = self._bevs(view, pitches, res)
         peaks = []
         for k in range(len(area.rasters)):
             sat = self._satellite(area, k, res)
@@ -231,35 +268,35 @@ class ClassicalBackend:
                 distinct.append(p)
         return distinct
 
-    def _refine(self, area: SearchArea, gray: np.ndarray, ground: np.ndarray, K: np.ndarray, peak: _Peak,
-                roll_deg: float) -> _Peak:  # fmt: skip
-        """Full resolution around a coarse peak: heading +-step by 1 deg, then +-1 by 0.25 deg, sub-pixel."""
+    def _refine(self, area: SearchArea, view: _View, peak: _Peak) -> _Peak:
+        """Full resolution around a coarse peak: heading +-step by 1 deg over the refine pitches, then +-1
+        by 0.25 deg at the best pitch, sub-pixel."""
         sat = self._satellite(area, peak.raster_index, float(np.mean(area.rasters[peak.raster_index].gsd_m)))
         res = sat.resolution_m
         col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
         half = int(np.ceil((self.fine_radius_m + self.coarse_resolution_m) / res))
         pad = sat.spectra.pad
-        full = sat.spectra.gray[pad:-pad, pad:-pad]
+        full = sat.spectra.image[pad:-pad, pad:-pad]
         r0, c0 = max(0, int(round(row)) - half), max(0, int(round(col)) - half)
         r1, c1 = min(full.shape[0], int(round(row)) + half + 1), min(full.shape[1], int(round(col)) + half + 1)
         radius = self._radius_px(res)
         crop = full[max(0, r0 - radius) : r1 + radius, max(0, c0 - radius) : c1 + radius]
         spectra = _Spectra.of(crop, radius)
         off_r, off_c = max(0, r0 - radius), max(0, c0 - radius)
-        bevs = self._bevs(gray, ground, K, [peak.pitch_deg], roll_deg, res)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
+        pitches = [peak.pitch_deg + o for o in self.refine_pitch_offsets_deg]
         for step, span in ((1.0, self.heading_step_deg), (0.25, 1.0)):
             headings = heading + np.arange(-span, span + step / 2, step)
-            best, best_h, _ = self._sweep(spectra, bevs, headings, res)
+            best, best_h, best_b = self._sweep(spectra, self._bevs(view, pitches, res), headings, res)
             inner = np.full(best.shape, -np.inf)
             inner[r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c] = best[
                 r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c
             ]
             i, j = np.unravel_index(int(np.argmax(inner)), inner.shape)
-            heading = float(best_h[i, j])
+            heading, pitches = float(best_h[i, j]), [pitches[int(best_b[i, j])]]
         ri, ci = _subpixel(best, int(i), int(j))
         east, north = sat.enu_from_px @ [ci + off_c, ri + off_r, 1.0]
-        return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, peak.pitch_deg,
+        return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, pitches[0],
                      peak.raster_index)  # fmt: skip
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
@@ -280,13 +317,13 @@ class ClassicalBackend:
             if k.width and k.height and (k.width, k.height) != (width, height):
                 K = np.diag([width / k.width, height / k.height, 1.0]) @ K
         if query.gravity_pitch_roll_deg is not None:
-            pitches, roll = [query.gravity_pitch_roll_deg[0]], query.gravity_pitch_roll_deg[1]
+            pitch, roll = query.gravity_pitch_roll_deg
+            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
-        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
-        ground = ground_mask(image)
-        coarse = self._coarse_peaks(area, gray, ground, K, pitches, roll)[: self.top_k]
-        fine = sorted((self._refine(area, gray, ground, K, p, roll) for p in coarse), key=lambda p: -p.score)
+        view = _View(image, self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), K, roll)
+        coarse = self._coarse_peaks(area, view, pitches)[: self.top_k]
+        fine = sorted((self._refine(area, view, p) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
         confidence = float(np.clip((fine[0].score - runner_up) / max(fine[0].score, 1e-6), 0.0, 1.0))

@@ -3,12 +3,15 @@
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
 ``OUT/crossview/config.json``. A rerun with the same settings reuses the finished hypotheses.
+With SfM submodels already built (``gravity``), each registered image's pitch and roll come from its
+submodel's gravity instead of the backend's own search.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -65,12 +68,20 @@ def _check_coverage(site: Site, area: SearchArea) -> None:
         log.warning("crossview: %d of %d reference cameras lie outside every raster", (~inside).sum(), len(points))
 
 
-def run(site_dir: str | Path, out_dir: str | Path, conf: CrossviewConfig | None = None) -> HypothesisSet:
+def run(
+    site_dir: str | Path,
+    out_dir: str | Path,
+    conf: CrossviewConfig | None = None,
+    gravity: Mapping[str, tuple[float, float]] | None = None,
+) -> HypothesisSet:
+    """``gravity``: image stem -> (pitch, roll) in degrees from SfM (``sfm.submodel.gravity_pitch_roll_deg``)."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
-    settings = {"site": str(site.root.resolve()), "crossview": conf.to_dict()}
+    gravity = {stem: (round(float(p), 4), round(float(r), 4)) for stem, (p, r) in (gravity or {}).items()}
+    settings = {"site": str(site.root.resolve()), "crossview": conf.to_dict(),
+                "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())}}  # fmt: skip
     config_path = cv_dir / "config.json"
     if hyp_path.exists() and config_path.exists() and read_json_object(config_path) == settings:
         log.info("crossview: reusing %s", hyp_path)
@@ -83,7 +94,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: CrossviewConfig | None 
     for path in tqdm(site.image_paths, desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None):
         ref_path = site.reference_paths.get(path.stem)
         meta = read_metadata(ref_path) if ref_path is not None else None
-        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta)
+        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta, gravity.get(path.stem))
         images[path.stem] = backend.localize(query, area)
     meta = backend_settings(backend)
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, meta)
@@ -91,7 +102,8 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: CrossviewConfig | None 
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
     log.info(
-        "crossview %s: %d images, %d cells in %d raster(s), top-%d each, %.1f s -> %s", conf.backend, len(images),
-        len(area.cells), len(area.rasters), conf.top_k, time.perf_counter() - started, cv_dir,
+        "crossview %s: %d images (%d with SfM gravity), %d cells in %d raster(s), top-%d each, %.1f s -> %s",
+        conf.backend, len(images), len(set(gravity) & set(images)), len(area.cells), len(area.rasters), conf.top_k,
+        time.perf_counter() - started, cv_dir,
     )  # fmt: skip
     return hyps

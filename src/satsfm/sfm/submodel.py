@@ -5,17 +5,21 @@ Levelling: the cameras' right vectors (first row of ``cam_from_model``'s rotatio
 are horizontal however they pitch; the up direction is the one most orthogonal to all of them, with
 the camera up vectors (minus the second row: camera y points down) deciding the rest and the sign.
 ``level_from_model`` rotates it onto +z with the smallest rotation. In the levelled frame a camera's yaw
-is the azimuth of its optical axis, clockwise from +y, like a heading whose north is unknown.
+is the azimuth of its optical axis, clockwise from +y, like a heading whose north is unknown; its pitch
+and roll are those of ``satsfm.geo.orientation`` about the levelled frame (the SfM gravity the
+cross-view matcher takes instead of searching pitch).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.jsonfile import read_json_object, write_json
 
 SUBMODEL_JSON = "submodel.json"
@@ -29,8 +33,9 @@ def robust_up(
     Upright photos keep their right vector horizontal however much they pitch, and people walk on
     roughly level ground, so up is the direction most orthogonal to every right vector and to the
     spread of the centres: the smallest eigenvector of ``sum r r^T + sum d d^T / mean |d|^2`` (``d`` a
-    centre minus their mean). A small term ``0.1 * sum (I - u u^T)`` pulling towards the camera ups
-    decides what is left free (a few cameras facing one way on one spot). Cameras rolled more than
+    centre minus their mean). A small term ``0.01 * sum (I - u u^T)`` pulling towards the camera ups
+    decides what is left free (a few cameras facing one way on one spot); at 0.1 it tilted the up of an
+    11-image stretch of cameras all pitched -6 deg by 1.2 deg, at 0.01 by 0.1. Cameras rolled more than
     ``max_roll_deg`` from the estimate are dropped and the estimate redone. The sign follows the ups.
     """
     keep = np.ones(len(rights), bool)
@@ -39,7 +44,7 @@ def robust_up(
     spread = d.T @ d / max(float((d**2).sum(axis=1).mean()), 1e-12)
     for _ in range(iterations):
         r, u = rights[keep], ups[keep]
-        m = r.T @ r + spread + 0.1 * (len(u) * np.eye(3) - u.T @ u)
+        m = r.T @ r + spread + 0.01 * (len(u) * np.eye(3) - u.T @ u)
         up = np.linalg.eigh(m)[1][:, 0]
         up *= np.sign(up @ u.sum(axis=0)) or 1.0
         roll_ok = np.abs(rights @ up) <= np.sin(np.radians(max_roll_deg))
@@ -68,6 +73,8 @@ class LevelledImage:
     z: float
     yaw_deg: float  # clockwise from levelled +y
     tilt_deg: float  # angle between the camera's up and the model's up
+    pitch_deg: float | None = None  # None in a submodel.json written before pitch and roll were recorded
+    roll_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -96,7 +103,8 @@ class Submodel:
             "level_from_model": self.level_from_model.tolist(),
             "images": [
                 {"name": im.name, "stem": Path(im.name).stem, "xy_level": list(im.xy), "z_level": im.z,
-                 "yaw_level_deg": im.yaw_deg, "tilt_deg": im.tilt_deg}
+                 "yaw_level_deg": im.yaw_deg, "tilt_deg": im.tilt_deg, "pitch_deg": im.pitch_deg,
+                 "roll_deg": im.roll_deg}
                 for im in self.images
             ],
         }  # fmt: skip
@@ -112,13 +120,15 @@ def summarize_reconstruction(rec: pycolmap.Reconstruction, submodel_id: int, pat
     images = []
     for name_id, R, c, cam_up in zip(ids, rotations, centres, ups, strict=True):
         p = level_from_model @ c
-        forward = level_from_model @ R[2]
+        yaw, pitch, roll = heading_pitch_roll_from_cam_from_enu(R @ level_from_model.T)
         images.append(LevelledImage(
             name=rec.image(name_id).name,
             xy=(float(p[0]), float(p[1])),
             z=float(p[2]),
-            yaw_deg=float(np.degrees(np.arctan2(forward[0], forward[1]))),
+            yaw_deg=yaw,
             tilt_deg=float(np.degrees(np.arccos(np.clip(cam_up @ up / np.linalg.norm(cam_up), -1, 1)))),
+            pitch_deg=pitch,
+            roll_deg=roll,
         ))  # fmt: skip
     return Submodel(submodel_id, path, up, level_from_model, tuple(images), rec.num_points3D(),
                     float(rec.compute_mean_reprojection_error()))  # fmt: skip
@@ -136,7 +146,25 @@ def write_submodel(rec: pycolmap.Reconstruction, submodel_id: int, out_dir: Path
 def read_submodel(model_dir: str | Path) -> Submodel:
     model_dir = Path(model_dir)
     d = read_json_object(model_dir / SUBMODEL_JSON)
-    images = tuple(LevelledImage(im["name"], tuple(im["xy_level"]), im["z_level"], im["yaw_level_deg"], im["tilt_deg"])
+    images = tuple(LevelledImage(im["name"], tuple(im["xy_level"]), im["z_level"], im["yaw_level_deg"], im["tilt_deg"],
+                                 im.get("pitch_deg"), im.get("roll_deg"))
                    for im in d["images"])  # fmt: skip
     return Submodel(d["id"], model_dir, np.array(d["up_model"]), np.array(d["level_from_model"]), images,
                     d["num_points3D"], d["mean_reprojection_error_px"])  # fmt: skip
+
+
+def read_submodels(out_dir: str | Path) -> list[Submodel]:
+    """The submodels of a run folder's SfM stage (``OUT/sfm/summary.json``), largest first."""
+    sfm_dir = Path(out_dir) / "sfm"
+    return [read_submodel(sfm_dir / s["path"]) for s in read_json_object(sfm_dir / "summary.json")["submodels"]]
+
+
+def gravity_pitch_roll_deg(submodels: Iterable[Submodel]) -> dict[str, tuple[float, float]]:
+    """Each registered image's pitch and roll about its submodel's up (the first submodel holding it),
+    for the cross-view matcher; images of a submodel.json without them are left out."""
+    out: dict[str, tuple[float, float]] = {}
+    for sub in submodels:
+        for im in sub.images:
+            if im.pitch_deg is not None and im.roll_deg is not None:
+                out.setdefault(Path(im.name).stem, (im.pitch_deg, im.roll_deg))
+    return out
