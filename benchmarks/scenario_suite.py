@@ -42,6 +42,7 @@ def main() -> None:
                 "scenario": name, "images": images["input"], "sfm_registered": images["sfm_registered"],
                 "ours_median_m": medians["ours"], "robust_median_m": medians["robust"],
                 "faildet_median_m": medians["faildet"], "faildet_images": images["faildet"],
+                "top1_within_5m": ev["fraction_within_5m_ours"], "final_within_5m": ev["fraction_within_5m"],
                 "p90_m": ev["p90_error_m"], "baseline_p90_m": ev["baseline"]["p90_error_m"],
                 "scale_aligned": ev["scale"]["aligned"], "submodels": ev["submodels"]["sfm"],
                 "wall_s": round(time.perf_counter() - t0, 1),

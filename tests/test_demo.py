@@ -3,6 +3,8 @@
 import json
 import re
 
+import pytest
+
 from satsfm.cli import main
 
 
@@ -19,6 +21,27 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     assert set(summary["timings_s"]) == {"crossview_s", "sfm_s", "align_s"}
     # a second demo reuses the site and every finished stage
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0
+
+
+@pytest.mark.slow
+def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tmp_path, capsys):
+    """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
+    the consensus turns mostly wrong top-1s into sub-metre poses at metric scale. The last four views
+    face the look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps
+    the final P90 near 5.7 m."""
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
+    median, heading = ev["median_error_m"], ev["median_heading_error_deg"]
+    print(f"median ours {median['ours']:.2f} / robust {median['robust']:.2f} / faildet {median['faildet']:.2f} m "
+          f"({ev['images']['faildet']} images), heading faildet {heading['faildet']:.2f} deg, "
+          f"scale {ev['scale']['aligned']:.4f}, P90 {ev['p90_error_m']:.2f} m "
+          f"(baseline {ev['baseline']['p90_error_m']:.2f} m), within 5 m {ev['fraction_within_5m']:.2f} "
+          f"(top-1 {ev['fraction_within_5m_ours']:.2f})")  # fmt: skip
+    assert median["faildet"] <= 1.5 and heading["faildet"] <= 1.5
+    assert median["robust"] <= 1.5 and median["ours"] > 10.0  # the consensus, not the top-1, gets there
+    assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
+    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"]
+    assert ev["p90_error_m"] <= ev["baseline"]["p90_error_m"]
 
 
 def test_run_bad_input_gives_one_line_errors(tmp_path, capsys):

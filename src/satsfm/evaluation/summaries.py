@@ -11,7 +11,8 @@ Variants (PIPELINE section 7), every error in the challenge metric's frame:
 - ``baseline``: the submodels aligned to the top-1s by pycolmap's robust Sim3.
 
 ``p90_error_m`` / ``p90_heading_error_deg`` are the WRIVA-CVGL metric of the final submission (all
-images, fallbacks included). ``scale.aligned`` / ``scale.unaligned``: the scale of a similarity fitted
+images, fallbacks included), ``fraction_within_5m`` its share of images within 5 m and
+``fraction_within_5m_ours`` the cross-view top-1's. ``scale.aligned`` / ``scale.unaligned``: the scale of a similarity fitted
 from the merged ENU model's (its ``faildet`` cameras: flagged outliers kept with a part could skew a
 least-squares fit) / the largest raw SfM submodel's camera centres to the true ones.
 
@@ -114,6 +115,7 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
         "p90_error_m": scores["final"].p90_error_m,
         "p90_heading_error_deg": scores["final"].p90_heading_error_deg,
         "fraction_within_5m": scores["final"].fraction_within_5m,
+        "fraction_within_5m_ours": scores["ours"].fraction_within_5m if scores["ours"] else None,
         "images": {"input": len(site.image_paths), "sfm_registered": sfm_summary["num_registered"],
                    "valid_satgnd": len(valid), "submitted": len(final), "faildet": len(faildet)},
         "scale": {"aligned": _scale_to_truth(merged, enu, refs, set(faildet)) if merged.num_reg_images() else None,
