@@ -41,19 +41,26 @@ def plane(tmp_path_factory):
     return root, texture, px_from_xy, SearchArea(root, frame, (raster,), tuple(tile_raster(raster, 0, frame)))
 
 
-@pytest.mark.parametrize(
-    ("x_m", "y_m", "heading_deg", "pitch_deg"), [(3.0, -2.0, 0.0, -10.0), (-5.0, 6.0, 127.0, -6.0)]
-)
-def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
+def _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
+    """A 640x480 view of the plane from (x_m, y_m) written as PNG; its path and true ENU east, north, lat, lon."""
     root, texture, px_from_xy, area = plane
     rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
     path = tmp_path / "g.png"
     cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    lat, lon = area.rasters[0].lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
+    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    return path, east, north, lat, lon
+
+
+@pytest.mark.parametrize(
+    ("x_m", "y_m", "heading_deg", "pitch_deg"), [(3.0, -2.0, 0.0, -10.0), (-5.0, 6.0, 127.0, -6.0)]
+)
+def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
+    area = plane[-1]
+    path, east, north, lat, lon = _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg)
     backend = make_backend("classical", top_k=3, pitch_candidates_deg=(pitch_deg - 2.0, pitch_deg, pitch_deg + 2.0))
     result = backend.localize(Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480)), area)
     raster = area.rasters[0]
-    lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
-    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
     true_heading = heading_deg + meridian_convergence_deg(raster.crs, float(lat), float(lon))
     top = result.hypotheses[0]
     print(
@@ -92,14 +99,8 @@ def test_ground_mask_keeps_the_ground_below_a_facade():
 
 
 def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_path):
-    root, texture, px_from_xy, area = plane
-    x_m, y_m, heading_deg, pitch_deg = -5.0, 6.0, 127.0, -6.0
-    rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
-    path = tmp_path / "g.png"
-    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
-    raster = area.rasters[0]
-    lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
-    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    area, pitch_deg = plane[-1], -6.0
+    path, east, north, _, _ = _photo(plane, tmp_path, -5.0, 6.0, 127.0, pitch_deg)
     query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))
     errors = {}
     for label, candidates in (("2 deg wrong", (pitch_deg - 2.0,)), ("searched", (-10.0, -8.0, -6.0, -4.0))):
@@ -112,14 +113,8 @@ def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_
 def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
     """Given an SfM pitch 0.4 deg off, the coarse and fine pitch offsets come back near the true pitch,
     and the position with them; without the offsets the far ground lands metres off."""
-    root, texture, px_from_xy, area = plane
-    x_m, y_m, heading_deg, pitch_deg = -5.0, 6.0, 127.0, -6.0
-    rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
-    path = tmp_path / "g.png"
-    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
-    raster = area.rasters[0]
-    lat, lon = raster.lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
-    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    area, pitch_deg = plane[-1], -6.0
+    path, east, north, _, _ = _photo(plane, tmp_path, -5.0, 6.0, 127.0, pitch_deg)
     query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480), None, (pitch_deg + 0.4, 0.0))
     errors, pitches = {}, {}
     for label, offsets in (("refined", {}), ("fixed", {"gravity_pitch_offsets_deg": (0.0,),
