@@ -132,7 +132,6 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     p_ground = np.bincount(flat[seed], minlength=bins**3) / seed.sum()
     p_above = np.bincount(flat[above], minlength=bins**3) / max(above.sum(), 1)
     score = np.log((p_ground[flat] + 1e-3) / (p_above[flat] + 1e-3)) + ground_bias
-    score[above] = -np.inf
     below = np.cumsum(np.where(above, 0.0, score)[::-1], axis=0)[::-1]  # score summed from each row down
     below[above] = -np.inf
     top = np.argmax(below, axis=0)

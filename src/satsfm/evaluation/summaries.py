@@ -12,9 +12,9 @@ Variants (PIPELINE section 7), every error in the challenge metric's frame:
 
 ``p90_error_m`` / ``p90_heading_error_deg`` are the WRIVA-CVGL metric of the final submission (all
 images, fallbacks included), ``fraction_within_5m`` its share of images within 5 m and
-``fraction_within_5m_ours`` the cross-view top-1's. ``scale.aligned`` / ``scale.unaligned``: the scale of a similarity fitted
-from the merged ENU model's (its ``faildet`` cameras: flagged outliers kept with a part could skew a
-least-squares fit) / the largest raw SfM submodel's camera centres to the true ones.
+``fraction_within_5m_ours`` the cross-view top-1's. ``scale.aligned`` / ``scale.unaligned``: the scale
+of a similarity fitted from the merged ENU model's (its ``faildet`` cameras: flagged outliers kept with
+a part could skew a least-squares fit) / the largest raw SfM submodel's camera centres to the true ones.
 
 Writes ``OUT/eval/summaries.json``, ``per_image.csv``, ``tables.md`` (Tables 2 and 3) and ``cdf.png``.
 """
