@@ -60,3 +60,22 @@ def test_scattered_bad_hypotheses_stay_with_their_submodel_flagged():
     assert len(parts) == 2 and parts[1].inherited and parts[1].outlier.all()
     assert set(parts[1].images) == set(bad)
     assert parts[1].similarity is parts[0].similarity
+
+
+def test_a_split_part_that_agrees_only_at_another_scale_keeps_its_parents_similarity():
+    """The outliers' hypotheses agree among themselves, but only under a similarity at a third of the
+    submodel's scale: a coincidence, not a piece of the same reconstruction placed elsewhere."""
+    rng = np.random.default_rng(2)
+    q, yaw = _scene(rng, 50, (0.0, 0.0))
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(yaw)
+    en = true_p[:, None, :] + rng.normal(0, 1.0, (50, 1, 2))
+    hd = true_h[:, None] + rng.normal(0, 2.0, (50, 1))
+    odd = np.arange(38, 50)
+    elsewhere = Similarity2d(TRUTH.scale / 3, TRUTH.yaw_deg, np.array([-120.0, 90.0]))
+    en[odd, 0] = elsewhere.apply(q[odd]) + rng.normal(0, 1.0, (12, 2))
+    for ratio, inherited in ((1.1, True), (4.0, False)):
+        parts = align_with_splits(q, yaw, Hypotheses(en, wrap_deg(hd)), AlignConfig(max_part_scale_ratio=ratio))
+        assert [p.path for p in parts] == ["0", "0.1"] and set(parts[1].images) == set(odd)
+        assert parts[1].inherited == inherited
+        if inherited:
+            assert parts[1].similarity is parts[0].similarity and "not the parent's" in parts[1].reason

@@ -150,3 +150,31 @@ def test_degenerate_input_gives_a_flagged_result(case):
 def test_rot_cw_turns_north_to_east():
     assert np.allclose(rot_cw(90.0) @ [0.0, 1.0], [1.0, 0.0])
     assert consensus.__doc__ and ConsensusConfig().inlier_delta_m == 10.0
+
+
+def test_few_right_hypotheses_among_many_wrong_still_find_the_origin():
+    """The classical matcher's regime: 20% of images hold a right hypothesis (3 m noise, any rank), the
+    rest and every other rank are wrong, a third of the wrong ones with a heading that agrees with the
+    rotation. Pairs of wrong hypotheses then outvote the scale, and only trying several scale modes for
+    the origin finds the right one."""
+    rng = np.random.default_rng(3)
+    q, alpha = _walk(40, rng)
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
+    en = rng.uniform(-150, 150, (40, 5, 2)) + TRUTH.translation
+    hd = np.where(rng.uniform(size=(40, 5)) < 1 / 3, true_h[:, None] + rng.normal(0, 5, (40, 5)),
+                  rng.uniform(-180, 180, (40, 5)))  # fmt: skip
+    right = rng.choice(40, 8, replace=False)
+    rank = rng.integers(0, 5, 8)
+    en[right, rank] = true_p[right] + rng.normal(0, 3.0, (8, 2))
+    hd[right, rank] = true_h[right] + rng.normal(0, 5.0, 8)
+    hyps = Hypotheses(en, wrap_deg(hd))
+    errors = {}
+    for candidates in (1, 16):
+        result = consensus(q, alpha, hyps, ConsensusConfig(scale_candidates=candidates))
+        errors[candidates] = float(np.median(np.linalg.norm(result.similarity.apply(q) - true_p, axis=1)))
+        inliers = set(np.nonzero(result.inliers)[0].tolist())
+        print(
+            f"{candidates} scale candidate(s): median {errors[candidates]:.1f} m, "
+            f"{len(inliers & set(right.tolist()))} of the 8 right images among {len(inliers)} inliers"
+        )
+    assert errors[16] < 3.0 and errors[1] > 10.0

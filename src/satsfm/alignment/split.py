@@ -4,9 +4,10 @@ The 4-DoF similarity comes from the KDE consensus (``satsfm.consensus.kde``). An
 when none of its hypotheses lies within ``outlier_threshold_m`` (15 m) of where the similarity puts it
 with a heading that agrees. When at least ``min_outliers_to_split`` (3) images are outliers, the submodel
 may hold two sub-scenes wrongly glued together (doppelgangers): its outliers become a new part, keeping
-their SfM poses, aligned recursively. A part whose own consensus is reliable gets its own similarity;
-otherwise its images stay with their parent's similarity, flagged as outliers. A glued submodel halves
-the consensus support, so one that is weak overall but coherent on ``min_part_inliers`` images is
+their SfM poses, aligned recursively. A part whose own consensus is reliable, at its parent's scale
+(a piece of the same reconstruction), gets its own similarity; otherwise its images stay with their
+parent's similarity, flagged as outliers. A glued submodel halves the consensus support, so one that is
+weak overall but coherent on enough images (``min_part_inliers``, ``min_part_inlier_fraction``) is
 judged on those alone before splitting. Every split is recorded.
 """
 
@@ -30,8 +31,14 @@ from satsfm.consensus.kde import (
 class AlignConfig:
     outlier_threshold_m: float = 15.0
     min_outliers_to_split: int = 3
-    min_part_inliers: int = 8
-    """A submodel whose consensus is weak overall but has this many inliers is judged on them alone."""
+    min_part_inliers: int = 6
+    min_part_inlier_fraction: float = 0.08
+    """A submodel whose consensus is weak overall but has ``max(min_part_inliers, min_part_inlier_fraction
+    * N)`` inliers is judged on them alone. Chance agreement stays below: with every hypothesis wrong
+    (uniform over 300 m, a third of the headings agreeing with the rotation), 30 draws gave at most 4
+    inliers of 40 images and 6 of 100."""
+    max_part_scale_ratio: float = 1.1
+    """A split-off part whose own scale differs from its parent's by more than this keeps the parent's."""
     max_depth: int = 4
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
 
@@ -51,13 +58,20 @@ class AlignedPart:
     """True when the images stay with the parent's similarity because their own part was unreliable."""
 
 
+def _same_scale(part: Similarity2d, parent: Similarity2d, conf: AlignConfig) -> bool:
+    """A part split off a submodel is a rigid piece of the same reconstruction: its scale must be the
+    parent's, up to ``max_part_scale_ratio``."""
+    return abs(np.log(part.scale / parent.scale)) <= np.log(conf.max_part_scale_ratio)
+
+
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
                       path: str = "0", depth: int = 0) -> list[AlignedPart]:  # fmt: skip
     """Align a levelled submodel, splitting off outliers recursively (see the module docstring)."""
     conf = conf or AlignConfig()
     images = np.arange(len(q))
     result: ConsensusResult = consensus(q, yaw_deg, hyps, conf.consensus)
-    if not result.reliable and result.inliers.sum() >= conf.min_part_inliers:
+    if not result.reliable and result.inliers.sum() >= max(conf.min_part_inliers,
+                                                           conf.min_part_inlier_fraction * len(q)):  # fmt: skip
         # Weak over the whole submodel but coherent on part of it (two sub-scenes glued together halve
         # the support): the consensus of that part alone decides, and the rest is split off below.
         inliers = np.nonzero(result.inliers)[0]
@@ -78,9 +92,12 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     sub_hyps = Hypotheses(hyps.east_north_m[split], hyps.heading_deg[split])
     for part in align_with_splits(q[split], yaw_deg[split], sub_hyps, conf, f"{path}.1", depth + 1):
         members = split[part.images]
-        if part.similarity is not None and part.reason == "ok":
+        reason = part.reason
+        if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):
+            reason = f"scale {part.similarity.scale:.3g} is not the parent's {sim.scale:.3g}"
+        if part.similarity is not None and reason == "ok":
             parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", part.outlier))
         else:  # not a sub-scene of its own: keep the parent's similarity, flagged
-            parts.append(AlignedPart(part.path, members, sim, result.confidence, f"outliers of {path} ({part.reason})",
+            parts.append(AlignedPart(part.path, members, sim, result.confidence, f"outliers of {path} ({reason})",
                                      np.ones(len(members), bool), inherited=True))  # fmt: skip
     return parts
