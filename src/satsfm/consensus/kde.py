@@ -21,7 +21,7 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
 
-Pure numpy; every random choice takes the config's seed; a result that cannot be estimated says why.
+numpy and scipy.ndimage; every random choice takes the config's seed; a result that cannot be estimated says why.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from satsfm.geo.angles import wrap_deg
 from satsfm.geo.orientation import rot_z_deg
@@ -142,9 +143,10 @@ def _linear_modes(values: np.ndarray, weights: np.ndarray, bandwidth: float, mos
     return [float(centres[k]) for k in peaks] or [float(centres[int(np.argmax(density))])]
 
 
-def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float) -> np.ndarray:
-    """2-D KDE mode: the densest cell of a binned KDE (cells of bandwidth / 2), then mean shift."""
-    step = bandwidth / 2
+def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float, fine: bool = True) -> np.ndarray:
+    """2-D KDE mode: the densest cell of a binned KDE (cells of bandwidth / 2), then mean shift; not
+    ``fine``: the densest cell of bandwidth-sized cells alone (to compare candidate scales quickly)."""
+    step = bandwidth / 2 if fine else bandwidth
     lo = votes.min(axis=0) - 3 * bandwidth
     cells = np.floor((votes - lo) / step).astype(int)
     shape = cells.max(axis=0) + int(np.ceil(6 * bandwidth / step)) + 1
@@ -154,14 +156,10 @@ def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float) -> np
         shape = cells.max(axis=0) + 7
     grid = np.zeros(tuple(shape))
     np.add.at(grid, (cells[:, 0], cells[:, 1]), weights)
-    radius = int(np.ceil(3 * bandwidth / step))
-    x = np.arange(-radius, radius + 1) * step
-    g = np.exp(-0.5 * (x / bandwidth) ** 2)
-    density = np.apply_along_axis(lambda r: np.convolve(r, g, mode="same"), 0, grid)
-    density = np.apply_along_axis(lambda r: np.convolve(r, g, mode="same"), 1, density)
+    density = gaussian_filter(grid, bandwidth / step, mode="constant", truncate=3.0)
     i, j = np.unravel_index(int(np.argmax(density)), density.shape)
     mode = lo + (np.array([i, j]) + 0.5) * step
-    for _ in range(20):  # mean shift from the densest cell
+    for _ in range(20 if fine else 0):  # mean shift from the densest cell
         k = weights * np.exp(-0.5 * ((votes - mode) ** 2).sum(axis=1) / bandwidth**2)
         if k.sum() <= 0:
             break
@@ -238,12 +236,13 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     best = None
     for s_vote in scale_votes:
         t = p - s_vote * (q @ rot.T)[:, None, :]
-        o = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
+        o = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m, fine=False)
         d = np.where(agree, np.linalg.norm(t - o, axis=-1), np.inf)
         support = float((weights * np.exp(-0.5 * (d / conf.origin_bandwidth_m) ** 2)).max(axis=1).sum())
         if best is None or support > best[0]:
-            best = (support, s_vote, t, o)
-    _, s_star, t, origin = best
+            best = (support, s_vote, t)
+    _, s_star, t = best
+    origin = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
     dist = np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf)
     chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
 
