@@ -11,17 +11,19 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    voting ``s = |p_ik - p_jl| / |q_i - q_j|`` with a weight growing as the squared baseline ``|q_i - q_j|``
    (a seeded sample of at most ``max_scale_pairs``; centres closer than 5% of the model's spread
    skipped); the ``scale_candidates`` highest modes of the KDE over ``log s`` are the candidates;
-3. origin (the paper's ``H_i``): per candidate scale ``s``, ``t_ik = p_ik - s R(phi*) q_i`` and the mode
-   of a 2-D KDE (binned on a grid, then mean shift on the votes); ``s*`` and ``O`` are the pair whose
-   mode gathers the most images (``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2)``); each image's
-   hypothesis nearest ``O`` within ``delta`` is its inlier;
+3. origin (the paper's ``H_i``): per candidate scale ``s``, ``t_ik = p_ik - s R(phi*) q_i`` and the densest
+   cell of a binned 2-D KDE with bandwidth-sized cells; ``s*`` is the candidate whose cell gathers the
+   most images (``sum_i max_k w_ik exp(-|t_ik - cell|^2 / 2 sigma^2)``), and ``O`` the mode of a finer
+   KDE at ``s*`` (half-bandwidth cells, then mean shift on the votes); each image's hypothesis nearest
+   ``O`` within ``delta`` is its inlier;
 4. refine: least-squares 2-D similarity on the inliers, inliers re-chosen by their residual to it,
    a few times;
 5. confidence: ``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2) / N`` after the refinement, about the
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
 
-numpy and scipy.ndimage; every random choice takes the config's seed; a result that cannot be estimated says why.
+numpy and scipy.ndimage; every random choice takes the config's seed; a result that cannot be estimated
+says why.
 """
 
 from __future__ import annotations
