@@ -129,19 +129,29 @@ class _Peak:
 
 @dataclass
 class _View:
-    """One ground image as the matcher sees it: its feature image, intrinsics, roll, and ground masks
-    (one per pitch, computed when first asked for)."""
+    """One ground image as the matcher sees it: its feature image, intrinsics, roll, camera height, and
+    its BEVs with their ground masks, each (pitch, grid) computed once: the coarse sweep and every fine
+    refinement ask for the same few pitches."""
 
     image_bgr: np.ndarray
     feature: np.ndarray
     K: np.ndarray
     roll_deg: float
+    camera_height_m: float
     _grounds: dict[float, np.ndarray] = field(default_factory=dict)
+    _bevs: dict[tuple[float, BevGrid], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
-    def ground(self, pitch_deg: float) -> np.ndarray:
-        if pitch_deg not in self._grounds:
-            self._grounds[pitch_deg] = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
-        return self._grounds[pitch_deg]
+    def bev(self, pitch_deg: float, grid: BevGrid) -> tuple[np.ndarray, np.ndarray]:
+        """The BEV at this pitch and its mask: inside the image and on pixels that look like ground."""
+        key = (pitch_deg, grid)
+        if key not in self._bevs:
+            if pitch_deg not in self._grounds:
+                self._grounds[pitch_deg] = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+            args = (self.K, pitch_deg, self.roll_deg, self.camera_height_m, grid)
+            bev, inside = ground_to_bev(self.feature, *args)
+            on_ground, _ = ground_to_bev(self._grounds[pitch_deg].astype(np.float32), *args)
+            self._bevs[key] = (bev, inside & (on_ground > 0.5))
+        return self._bevs[key]
 
 
 @register(NAME)
@@ -211,15 +221,8 @@ class ClassicalBackend:
         return t, m
 
     def _bevs(self, view: _View, pitches: list[float], resolution_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per pitch, the BEV and its mask: inside the image and on pixels that look like ground."""
         grid = BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
-        out = []
-        for p in pitches:
-            bev, inside = ground_to_bev(view.feature, view.K, p, view.roll_deg, self.camera_height_m, grid)
-            ground = view.ground(p).astype(np.float32)
-            on_ground, _ = ground_to_bev(ground, view.K, p, view.roll_deg, self.camera_height_m, grid)
-            out.append((bev, inside & (on_ground > 0.5)))
-        return out
+        return [view.bev(p, grid) for p in pitches]
 
     def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float):
         """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it."""
@@ -321,7 +324,7 @@ class ClassicalBackend:
             pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
-        view = _View(image, self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), K, roll)
+        view = _View(image, self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), K, roll, self.camera_height_m)
         coarse = self._coarse_peaks(area, view, pitches)[: self.top_k]
         fine = sorted((self._refine(area, view, p) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
