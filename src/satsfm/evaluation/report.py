@@ -32,6 +32,7 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
     site = load_site(site_dir, require_rasters=True)
     raster = GeoRaster(site.raster_paths[0])
@@ -41,21 +42,24 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
     ax.imshow(rgb, extent=(0, raster.width, raster.height, 0))
     features = cameras["features"]
     truth = site.reference_extrinsics()
-    parts = sorted({f["properties"]["part"] for f in features if f["properties"]["part"] is not None})
+    props = [f["properties"] for f in features]
+    lon, lat = np.array([f["geometry"]["coordinates"] for f in features], float).reshape(-1, 2).T
+    col, row = (np.asarray(v, float) for v in raster.pixel_from_lat_lon(lat, lon))
+    heading = np.radians([p["heading_deg"] for p in props])
+    parts = sorted({p["part"] for p in props if p["part"] is not None})
     colours = {p: plt.cm.tab10(k % 10) for k, p in enumerate(parts)}
-    for f in features:
-        props = f["properties"]
-        lon, lat = f["geometry"]["coordinates"]
-        col, row = (float(v) for v in raster.pixel_from_lat_lon(lat, lon))
-        colour = colours.get(props["part"], (0.6, 0.6, 0.6, 1.0))
-        h = np.radians(props["heading_deg"])
-        ax.plot([col, col + 12 * np.sin(h)], [row, row - 12 * np.cos(h)], color=colour, lw=1)
-        ax.plot(col, row, "o", color=colour, ms=3)
-        ext = truth.get(props["stem"])
-        if ext is not None:
-            tc, tr = (float(v) for v in raster.pixel_from_lat_lon(ext.lat_deg, ext.lon_deg))
-            ax.plot(tc, tr, "x", color="black", ms=4)
-            ax.plot([col, tc], [row, tr], color="black", lw=0.4, alpha=0.6)
+    colour = [colours.get(p["part"], (0.6, 0.6, 0.6, 1.0)) for p in props]
+    ticks = np.stack([np.c_[col, row], np.c_[col + 12 * np.sin(heading), row - 12 * np.cos(heading)]], axis=1)
+    ax.add_collection(LineCollection(ticks, colors=colour, linewidths=1))
+    ax.scatter(col, row, s=9, c=colour, zorder=3)
+    known = [i for i, p in enumerate(props) if p["stem"] in truth]
+    if known:
+        true_lat, true_lon = np.array([(truth[props[i]["stem"]].lat_deg, truth[props[i]["stem"]].lon_deg)
+                                       for i in known]).T  # fmt: skip
+        tc, tr = (np.asarray(v, float) for v in raster.pixel_from_lat_lon(true_lat, true_lon))
+        ax.plot(tc, tr, "x", color="black", ms=4, ls="none")
+        joins = np.stack([np.c_[col[known], row[known]], np.c_[tc, tr]], axis=1)
+        ax.add_collection(LineCollection(joins, colors="black", linewidths=0.4, alpha=0.6))
     for p in parts:
         ax.plot([], [], "o", color=colours[p], label=f"part {p}")
     ax.plot([], [], "o", color=(0.6, 0.6, 0.6), label="cross-view fallback")
