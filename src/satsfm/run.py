@@ -11,8 +11,10 @@ step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -55,24 +57,26 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "config.json", {"site": str(site.root.resolve()), **asdict(conf)})
-    timings = {}
+    timings: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def timed(stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        yield
+        timings[f"{stage}_s"] = time.perf_counter() - t0
+
     if conf.priors_for_sfm:
-        t0 = time.perf_counter()
-        hyps = crossview_run(site.root, out_dir, conf.crossview)
-        timings["crossview_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
-        timings["sfm_s"] = time.perf_counter() - t0
+        with timed("crossview"):
+            hyps = crossview_run(site.root, out_dir, conf.crossview)
+        with timed("sfm"):
+            sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
     else:
-        t0 = time.perf_counter()
-        sfm = sfm_run(site.root, out_dir, conf.sfm)
-        timings["sfm_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        crossview_run(site.root, out_dir, conf.crossview, gravity=gravity_pitch_roll_deg(sfm.submodels))
-        timings["crossview_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    align_run(out_dir, conf.align)
-    timings["align_s"] = time.perf_counter() - t0
+        with timed("sfm"):
+            sfm = sfm_run(site.root, out_dir, conf.sfm)
+        with timed("crossview"):
+            crossview_run(site.root, out_dir, conf.crossview, gravity=gravity_pitch_roll_deg(sfm.submodels))
+    with timed("align"):
+        align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
     if site.reference_paths:
         summary["eval"] = evaluate(out_dir, site.root)
