@@ -28,10 +28,9 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
     the consensus turns mostly wrong top-1s into sub-metre poses at metric scale. The last four views
     face the look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps
-    the final P90 near 6 m. COLMAP's two threads make SfM vary from run to run, and the cross-view and
-    consensus with it: measured +Fail.Det. 0.16 m / 0.31 deg, scale 0.9992, P90 5.72 m (baseline 393.5 m)
-    in one run, 0.82 m / 1.87 deg, 0.9892, 6.40 m (baseline 60.4 m) in another; the heading bound
-    here is the worse run's, above the issue's 1.5 deg goal."""
+    the final P90 near 6 m. Measured: +Fail.Det. 0.16 m / 0.31 deg, scale 0.9992, P90 5.72 m (baseline
+    393.5 m), the same to the bit in every run (before SfM was made deterministic, one run under load
+    gave 0.82 m / 1.87 deg, scale 0.9892, P90 6.40 m)."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]
@@ -40,7 +39,7 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
           f"scale {ev['scale']['aligned']:.4f}, P90 {ev['p90_error_m']:.2f} m "
           f"(baseline {ev['baseline']['p90_error_m']:.2f} m), within 5 m {ev['fraction_within_5m']:.2f} "
           f"(top-1 {ev['fraction_within_5m_ours']:.2f})")  # fmt: skip
-    assert median["faildet"] <= 1.5 and heading["faildet"] <= 2.5
+    assert median["faildet"] <= 1.5 and heading["faildet"] <= 1.5
     assert median["robust"] <= 1.5 and median["ours"] > 10.0  # the consensus, not the top-1, gets there
     assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
     assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"]

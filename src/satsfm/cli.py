@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg, confidence}}: spatial "
                    "pairs and geo pruning")  # fmt: skip
     p.add_argument("--neighbors", type=int, default=40, help="retrieval pairs per image (default 40)")
-    p.add_argument("--threads", type=int, default=2, help="COLMAP threads (default 2)")
+    p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
     p.add_argument(
         "--intrinsics",
         choices=["auto", "reference", "estimate"],
@@ -257,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="every stage on a site: cross-view, SfM, consensus and alignment, scores")
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (reruns resume stage by stage)")
-    p.add_argument("--threads", type=int, default=2, help="COLMAP threads (default 2)")
+    p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
     p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
     _add_crossview_arguments(p)
     p.set_defaults(func=_cmd_run)

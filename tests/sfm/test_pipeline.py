@@ -5,6 +5,7 @@ import shutil
 
 import cv2
 import numpy as np
+import pycolmap
 import pytest
 
 from satsfm import sfm
@@ -74,6 +75,22 @@ def test_rerun_resumes_without_redoing_steps(campus_walk, walk_run):
     assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
     steps = json.loads((out / "sfm" / "steps.json").read_text())
     assert set(steps) == {"features", "pairs", "matches", "prune", "mapping"}
+
+
+def test_a_fresh_run_gives_the_same_models_to_the_bit(campus_walk, walk_run, tmp_path):
+    """Image ids follow the names (not the extractor threads' finishing order) and mapping runs on one
+    thread, so nothing depends on scheduling."""
+    result, out = walk_run
+    again = sfm.run(campus_walk, tmp_path, sfm.SfmConfig(num_neighbors=8))
+    with pycolmap.Database.open(tmp_path / "sfm" / "database.db") as db:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+    assert [ids[n] for n in sorted(ids)] == list(range(1, len(ids) + 1))
+    assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
+    for sub in result.submodels:
+        first = pycolmap.Reconstruction(out / "sfm" / str(sub.id))
+        second = pycolmap.Reconstruction(tmp_path / "sfm" / str(sub.id))
+        for image_id, image in first.images.items():
+            assert np.array_equal(image.cam_from_world().matrix(), second.images[image_id].cam_from_world().matrix())
 
 
 def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, tmp_path):

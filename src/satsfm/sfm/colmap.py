@@ -86,12 +86,18 @@ def extract_features(
     progress: Callable[[int], None] = lambda n: None,
 ) -> None:
     """SIFT for each group of image names, one COLMAP camera per group: the given spec, or (None) a
-    SIMPLE_RADIAL camera whose focal prior COLMAP takes from EXIF (else 1.2 x the longest side)."""
+    SIMPLE_RADIAL camera whose focal prior COLMAP takes from EXIF (else 1.2 x the longest side).
+
+    The images are imported first, in the order given: the extractor's threads would otherwise number
+    them in the order they finish, and the mapper's choices follow image ids (two runs of the demo, one
+    under load, gave models 3e-5 apart from the same features)."""
+    pycolmap.Database.open(database).close()  # creates it
     for spec, names in groups:
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "SIMPLE_RADIAL" if spec is None else spec.model
         if spec is not None:
             reader.camera_params = ",".join(f"{p:.10g}" for p in spec.params)
+        pycolmap.import_images(database, image_dir, pycolmap.CameraMode.SINGLE, names, reader)
         pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=_extraction_options(conf),
                                   device=pycolmap.Device.cpu)  # fmt: skip
@@ -179,7 +185,7 @@ def incremental_mapping(
 ) -> dict[int, pycolmap.Reconstruction]:
     """All disjoint models (incremental mapper), with initialisation relaxed for forward-walking sequences."""
     options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = conf.num_threads
+    options.num_threads = conf.mapping_num_threads
     options.random_seed = conf.seed
     options.multiple_models = True
     options.min_model_size = conf.min_model_size
@@ -199,13 +205,14 @@ def incremental_mapping(
     return pycolmap.incremental_mapping(database, image_dir, out_dir, options=options, next_image_callback=next_image)
 
 
-def self_calibrate(database: Path, rec: pycolmap.Reconstruction) -> dict[int, list[float]]:
+def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: int) -> dict[int, list[float]]:
     """Refine the focal length and distortion of ``rec``'s cameras by bundle adjustment and write them
     to the database; returns the new parameters per camera id."""
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = True
     options.refine_extra_params = True
     options.refine_principal_point = False
+    options.ceres.solver_options.num_threads = num_threads
     pycolmap.bundle_adjustment(rec, options)
     with pycolmap.Database.open(database) as db:
         calibrated = {}

@@ -40,6 +40,12 @@ class SfmConfig:
     max_image_size: int = 1600
     max_num_features: int = 8192
     num_threads: int = 2
+    """Feature extraction and matching (each image or pair on one thread: results do not depend on it)."""
+    mapping_num_threads: int = 1
+    """Mapping and bundle adjustment. With two threads Ceres sums in a scheduling-dependent order: two
+    mappings of one 40-image database put camera centres 5e-15 apart, and an incremental mapper can grow
+    that. One thread: identical models, in the same time at 40 and 120 images, 82 s against 78 s at 300
+    (Ceres threads only large problems)."""
     min_num_inliers: int = 30
     """Verification: COLMAP's default 15 lets random pairs through (sfm_notes.md)."""
     min_inlier_ratio: float = 0.6
@@ -71,7 +77,7 @@ class SfmConfig:
                 f"sfm doppelganger method must be one of {', '.join(DOPPELGANGER_METHODS)}, not {self.doppelganger!r}"
             )
         for name in ("num_neighbors", "vlad_clusters", "max_image_size", "max_num_features", "num_threads",
-                     "min_num_inliers", "ransac_max_trials", "min_model_size"):  # fmt: skip
+                     "mapping_num_threads", "min_num_inliers", "ransac_max_trials", "min_model_size"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise SatsfmError(f"sfm {name} must be >= 1, got {getattr(self, name)}")
         for name in ("min_inlier_ratio", "abs_pose_min_inlier_ratio"):

@@ -57,7 +57,7 @@ STEP_SETTINGS = {
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
     "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
     "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
-                "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate"),
+                "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "mapping_num_threads"),
 }  # fmt: skip
 
 
@@ -302,7 +302,7 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
         if k + 1 < passes:
             if largest is None or largest.num_reg_images() < 5:
                 break  # too little to calibrate on: keep the first pass
-            for camera_id, params in colmap.self_calibrate(database, largest).items():
+            for camera_id, params in colmap.self_calibrate(database, largest, conf.mapping_num_threads).items():
                 log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
                          ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
     ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
