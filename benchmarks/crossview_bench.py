@@ -3,9 +3,10 @@ area at 0.5 m, and its accuracy on the same synthetic campus images.
 
 Run by hand (not a test):
 
-    OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--out bench.json]
+    OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--gravity] [--out bench.json]
 
-The target is <= 2 s per image per core.
+Without ``--gravity`` the matcher searches its candidate pitches (no SfM); with it, each image gets its
+true pitch and roll, as an SfM submodel's gravity gives them. The target is <= 2 s per image per core.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from satsfm.synthetic.generate import synthesize_site
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=6)
+    parser.add_argument("--gravity", action="store_true", help="pitch and roll from the reference, as from SfM")
     parser.add_argument("--out", type=Path, help="write the figures as JSON here too")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -45,16 +47,18 @@ def main() -> None:
         times, errors_m, errors_deg = [], [], []
         for path in site.image_paths:
             meta = read_metadata(site.reference_paths[path.stem])
+            heading, pitch, roll = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
+            gravity = (pitch, roll) if args.gravity else None
             t0 = time.perf_counter()
-            result = backend.localize(Query(path.stem, path, meta.intrinsics), area)
+            result = backend.localize(Query(path.stem, path, meta.intrinsics, gravity_pitch_roll_deg=gravity), area)
             times.append(time.perf_counter() - t0)
             east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
-            heading, _, _ = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
             top = result.hypotheses[0]
             errors_m.append(float(np.hypot(top.east_m - east, top.north_m - north)))
             errors_deg.append(abs(float(angle_diff_deg(top.heading_deg, heading))))
     figures = {
         "search_area_m": 420,
+        "gravity": args.gravity,
         "cells": len(area.cells),
         "setup_s": setup_s,
         "seconds_per_image_median": float(np.median(times)),

@@ -28,8 +28,8 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
     the consensus turns mostly wrong top-1s into sub-metre poses at metric scale. The last four views
     face the look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps
-    the final P90 near 6 m. Measured: +Fail.Det. 0.16 m / 0.31 deg, scale 0.9992, P90 5.72 m (baseline
-    393.5 m), the same to the bit in every run (before SfM was made deterministic, one run under load
+    the final P90 near 6 m. Measured: +Fail.Det. 0.18 m / 0.52 deg, scale 0.9997, P90 5.74 m (baseline
+    393.8 m), the same to the bit in every run (before SfM was made deterministic, one run under load
     gave 0.82 m / 1.87 deg, scale 0.9892, P90 6.40 m)."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]

@@ -14,8 +14,8 @@ Per image (crossview_methods.md sections 2d and 6.3):
    (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster and resolution.
 3. Coarse retrieval: the sweep at a reduced resolution over the whole raster, each 70 m cell ranked by
    its best NCC; the top-K cells with distinct peaks go on.
-4. Fine: in each retrieved cell, the sweep at full resolution around the coarse heading, then a
-   finer heading step, and a parabola through the peak's neighbours for the sub-pixel position.
+4. Fine: in each retrieved cell, at full resolution, the heading around the coarse one, then the pitch,
+   then a finer heading step, and a parabola through the peak's neighbours for the sub-pixel position.
 
 Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
 ``(peak - runner_up) / peak``, clipped to [0, 1].
@@ -51,7 +51,8 @@ class _Spectra:
 
     @classmethod
     def of(cls, image: np.ndarray, pad: int) -> _Spectra:
-        g = cv2.copyMakeBorder(image.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT).astype(np.float64)
+        g = cv2.copyMakeBorder(image.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT)
+        g -= g.mean()  # NCC ignores an offset, and float32 sums of squares keep their digits without it
         size = 2 * pad + 1
         shape = (sfft.next_fast_len(g.shape[0] + size, real=True), sfft.next_fast_len(g.shape[1] + size, real=True))
         return cls(g, pad, shape, sfft.rfft2(g, shape), sfft.rfft2(g * g, shape))
@@ -59,19 +60,26 @@ class _Spectra:
     def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Masked NCC with the template centred on every pixel of the unpadded image ``(H, W)``."""
         h, w = self.image.shape[0] - 2 * self.pad, self.image.shape[1] - 2 * self.pad
-        m = mask.astype(np.float64)
-        n = m.sum()
-        t = np.where(mask, template - (template * m).sum() / max(n, 1.0), 0.0)
-        energy = (t * t).sum()
+        m = mask.astype(np.float32)
+        n = float(m.sum())
+        t = np.where(mask, template - (template * m).sum() / max(n, 1.0), 0.0).astype(np.float32)
+        energy = float(np.square(t, dtype=np.float64).sum())
         if n < 50 or energy <= 0:
             return np.full((h, w), -1.0)
         size = template.shape[0]
-        f_t = sfft.rfft2(t[::-1, ::-1], self.shape_fft)  # correlation = convolution with the flipped kernel
-        f_m = sfft.rfft2(m[::-1, ::-1], self.shape_fft)
-        sl = (slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w))
-        st = sfft.irfft2(self.f_s * f_t, self.shape_fft)[sl]
-        sm = sfft.irfft2(self.f_s * f_m, self.shape_fft)[sl]
-        s2m = sfft.irfft2(self.f_s2 * f_m, self.shape_fft)[sl]
+        rows, cols = self.shape_fft
+        out_rows, out_cols = slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w)
+
+        def spectrum(kernel: np.ndarray) -> np.ndarray:
+            """rfft2 zero-padded to the FFT shape, its first pass over the kernel's own rows only."""
+            return sfft.fft(sfft.rfft(kernel[::-1, ::-1], cols, axis=1), rows, axis=0)  # flipped: correlation
+
+        def correlation(product: np.ndarray) -> np.ndarray:
+            """irfft2 cropped to the output, its last pass over the output rows only."""
+            return sfft.irfft(sfft.ifft(product, axis=0)[out_rows], cols, axis=1)[:, out_cols]
+
+        f_t, f_m = spectrum(t), spectrum(m)
+        st, sm, s2m = correlation(self.f_s * f_t), correlation(self.f_s * f_m), correlation(self.f_s2 * f_m)
         var = np.maximum(s2m - sm * sm / n, 1e-3 * n)
         return st / np.sqrt(var * energy)
 
@@ -272,8 +280,10 @@ class ClassicalBackend:
         return distinct
 
     def _refine(self, area: SearchArea, view: _View, peak: _Peak) -> _Peak:
-        """Full resolution around a coarse peak: heading +-step by 1 deg over the refine pitches, then +-1
-        by 0.25 deg at the best pitch, sub-pixel."""
+        """Full resolution around a coarse peak, one variable at a time: heading +-step by 1 deg at the
+        coarse pitch, the refine pitches at that heading, heading +-1 by 0.25 deg; sub-pixel position.
+        (Headings and pitches swept jointly took 2.5x as long, for the same best of the top 5 on three
+        campus sites and one top-1 more within 5 m on two of them, out of 40.)"""
         sat = self._satellite(area, peak.raster_index, float(np.mean(area.rasters[peak.raster_index].gsd_m)))
         res = sat.resolution_m
         col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
@@ -287,19 +297,23 @@ class ClassicalBackend:
         spectra = _Spectra.of(crop, radius)
         off_r, off_c = max(0, r0 - radius), max(0, c0 - radius)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
-        pitches = [peak.pitch_deg + o for o in self.refine_pitch_offsets_deg]
-        for step, span in ((1.0, self.heading_step_deg), (0.25, 1.0)):
-            headings = heading + np.arange(-span, span + step / 2, step)
+        pitch = peak.pitch_deg
+        span = self.heading_step_deg
+        stages = ((np.arange(-span, span + 0.5, 1.0), (0.0,)), ((0.0,), self.refine_pitch_offsets_deg),
+                  (np.arange(-1.0, 1.125, 0.25), (0.0,)))  # fmt: skip
+        for heading_offsets_deg, pitch_offsets_deg in stages:
+            headings = heading + np.asarray(heading_offsets_deg)
+            pitches = [pitch + o for o in pitch_offsets_deg]
             best, best_h, best_b = self._sweep(spectra, self._bevs(view, pitches, res), headings, res)
             inner = np.full(best.shape, -np.inf)
             inner[r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c] = best[
                 r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c
             ]
             i, j = np.unravel_index(int(np.argmax(inner)), inner.shape)
-            heading, pitches = float(best_h[i, j]), [pitches[int(best_b[i, j])]]
+            heading, pitch = float(best_h[i, j]), pitches[int(best_b[i, j])]
         ri, ci = _subpixel(best, int(i), int(j))
         east, north = sat.enu_from_px @ [ci + off_c, ri + off_r, 1.0]
-        return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, pitches[0],
+        return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, pitch,
                      peak.raster_index)  # fmt: skip
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
