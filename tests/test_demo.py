@@ -26,11 +26,11 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tmp_path, capsys):
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
-    the consensus turns mostly wrong top-1s into sub-metre poses at metric scale. The last four views
-    face the look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps
-    the final P90 near 6 m. Measured: +Fail.Det. 0.18 m / 0.52 deg, scale 0.9997, P90 5.74 m (baseline
-    393.8 m), the same to the bit in every run (before SfM was made deterministic, one run under load
-    gave 0.82 m / 1.87 deg, scale 0.9892, P90 6.40 m)."""
+    with SfM's gravity and ground rows the matcher's top-1 is right for 42% of the views, and the
+    consensus turns the rest into sub-metre poses at metric scale. The last four views face the
+    look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps the final
+    P90 near 6 m. Measured: +Fail.Det. 0.20 m / 0.64 deg (21 images), scale 0.995, P90 5.72 m (baseline
+    5.92 m), the same to the bit in every run."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]
@@ -42,7 +42,7 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     assert median["faildet"] <= 1.5 and heading["faildet"] <= 1.5
     assert median["robust"] <= 1.5 and median["ours"] > 10.0  # the consensus, not the top-1, gets there
     assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
-    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"]
+    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"] >= 0.35
     assert ev["p90_error_m"] <= ev["baseline"]["p90_error_m"]
 
 

@@ -4,7 +4,15 @@ import cv2
 import numpy as np
 import pytest
 
-from satsfm.crossview.bev import BevGrid, excess_green, ground_to_bev, horizon_rows, masked_ncc, overhead_to_bev
+from satsfm.crossview.bev import (
+    BevGrid,
+    excess_green,
+    ground_to_bev,
+    horizon_rows,
+    masked_ncc,
+    overhead_to_bev,
+    with_ground_rows,
+)
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 
 GSD_M = 0.1
@@ -77,6 +85,20 @@ def test_horizon_rows_follow_pitch_and_roll():
     u = np.arange(0, 640, 80.0)
     rays = np.linalg.inv(K) @ np.stack([u, horizon_rows(K, -3.0, 2.0, 640)[u.astype(int)], np.ones_like(u)])
     assert np.allclose((R.T @ rays)[2], 0.0, atol=1e-9)
+
+
+def test_sfm_ground_rows_replace_the_colour_mask_in_their_columns_only():
+    K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
+    colour = np.zeros((480, 640), bool)
+    colour[400:, :] = True
+    rows = np.full(640, np.nan)
+    rows[100:200] = 300.0  # a facade's foot at row 300
+    rows[300:320] = 100.0  # a foot above the horizon (239.5): the horizon bounds the ground
+    mask = with_ground_rows(colour, rows, K, 0.0, 0.0)
+    assert mask[301:, 100:200].all() and not mask[:301, 100:200].any()
+    assert mask[240:, 300:320].all() and not mask[:240, 300:320].any()
+    outside = np.isnan(rows)
+    assert np.array_equal(mask[:, outside], colour[:, outside])
 
 
 def test_excess_green_separates_grass_from_paving_at_any_brightness():

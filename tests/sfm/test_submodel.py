@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from satsfm.sfm.submodel import LevelledImage, Submodel, gravity_pitch_roll_deg
+from satsfm.sfm.submodel import LevelledImage, Submodel, gravity_pitch_roll_deg, has_trusted_up
 
 
 def _submodel(sid: int, names: list[str], tilt_deg: float) -> Submodel:
@@ -20,4 +20,5 @@ def test_gravity_comes_from_upright_submodels_only_and_the_first_holding_an_imag
     gravity = gravity_pitch_roll_deg([upright, second, bent])
     assert set(gravity) == {"a", "b", "c", "d"}
     assert gravity["c"] == (-6.0, 0.5) and gravity["d"] == (-4.0, 0.5)
-    assert gravity_pitch_roll_deg([bent], max_median_tilt_deg=15.0).keys() == {"e", "f", "g"}
+    assert has_trusted_up(bent, max_median_tilt_deg=15.0) and not has_trusted_up(bent)
+    assert not has_trusted_up(_submodel(3, [], tilt_deg=0.0))

@@ -35,6 +35,9 @@ class Query:
     """Ground truth; only the simulated backend may read it."""
     gravity_pitch_roll_deg: tuple[float, float] | None = None
     """Pitch and roll from an SfM submodel's gravity, when one exists."""
+    ground_rows_px: np.ndarray | None = None
+    """Per image column, the row below which SfM says the image sees ground (NaN: no evidence), when an
+    SfM submodel holds the image (``satsfm.sfm.ground``)."""
 
 
 @dataclass(frozen=True)

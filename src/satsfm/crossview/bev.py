@@ -141,6 +141,17 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST) > 0
 
 
+def with_ground_rows(mask: np.ndarray, ground_rows: np.ndarray, K: np.ndarray, pitch_deg: float,
+                     roll_deg: float) -> np.ndarray:  # fmt: skip
+    """``mask`` (bool (H, W)) with each column that has a finite ``ground_rows`` entry replaced by the
+    rows below it and below the horizon: where SfM saw facades meet the ground (``satsfm.sfm.ground``),
+    geometry decides, and colour only in the other columns."""
+    h, w = mask.shape
+    known = np.isfinite(ground_rows)
+    bound = np.maximum(np.where(known, ground_rows, -1.0), horizon_rows(K, pitch_deg, roll_deg, w))
+    return np.where(known[None, :], np.arange(h)[:, None] > bound[None, :], mask)
+
+
 def excess_green(image_rgb: np.ndarray) -> np.ndarray:
     """The excess-green index ``(2G - R - B) / (R + G + B)`` of an RGB image (float32, (H, W)): vegetation
     against built surfaces, independent of brightness, so it survives the sun and exposure changes between

@@ -4,7 +4,8 @@ Per image (crossview_methods.md sections 2d and 6.3):
 
 1. BEV: inverse perspective mapping of a feature image onto the ground plane (intrinsics, camera
    height, pitch and roll from SfM gravity when known, else each of a few candidate pitches), masked
-   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``).
+   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``;
+   in the columns where SfM saw facades meet the ground, below them instead: ``satsfm.sfm.ground``).
    The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
    keeps its contrast across the sun and colour change between ground photo and ortho, where gray
    levels do not), or gray levels.
@@ -30,7 +31,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from satsfm.crossview.backends import Query, SearchArea, register
-from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev
+from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev, with_ground_rows
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
@@ -146,6 +147,7 @@ class _View:
     K: np.ndarray
     roll_deg: float
     camera_height_m: float
+    ground_rows_px: np.ndarray | None
     _grounds: dict[float, np.ndarray] = field(default_factory=dict)
     _bevs: dict[tuple[float, BevGrid], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
@@ -154,7 +156,10 @@ class _View:
         key = (pitch_deg, grid)
         if key not in self._bevs:
             if pitch_deg not in self._grounds:
-                self._grounds[pitch_deg] = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+                mask = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+                if self.ground_rows_px is not None:
+                    mask = with_ground_rows(mask, self.ground_rows_px, self.K, pitch_deg, self.roll_deg)
+                self._grounds[pitch_deg] = mask
             args = (self.K, pitch_deg, self.roll_deg, self.camera_height_m, grid)
             bev, inside = ground_to_bev(self.feature, *args)
             on_ground, _ = ground_to_bev(self._grounds[pitch_deg].astype(np.float32), *args)
@@ -338,7 +343,12 @@ class ClassicalBackend:
             pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
-        view = _View(image, self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), K, roll, self.camera_height_m)
+        ground_rows = query.ground_rows_px
+        if ground_rows is not None and len(ground_rows) != width:
+            ground_rows = None
+            notes.append("SfM ground rows of another image width: ignored")
+        feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+        view = _View(image, feature, K, roll, self.camera_height_m, ground_rows)
         coarse = self._coarse_peaks(area, view, pitches)[: self.top_k]
         fine = sorted((self._refine(area, view, p) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)

@@ -3,12 +3,14 @@
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
 ``OUT/crossview/config.json``. A rerun with the same settings reuses the finished hypotheses.
-With SfM submodels already built (``gravity``), each registered image's pitch and roll come from its
-submodel's gravity instead of the backend's own search.
+With SfM submodels already built, each registered image's pitch and roll come from its submodel's
+gravity (``gravity``) instead of the backend's own search, and where its ground ends from the points it
+observes (``ground_rows``, ``satsfm.sfm.ground``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Mapping
@@ -73,15 +75,22 @@ def run(
     out_dir: str | Path,
     conf: CrossviewConfig | None = None,
     gravity: Mapping[str, tuple[float, float]] | None = None,
+    ground_rows: Mapping[str, np.ndarray] | None = None,
 ) -> HypothesisSet:
-    """``gravity``: image stem -> (pitch, roll) in degrees from SfM (``sfm.submodel.gravity_pitch_roll_deg``)."""
+    """``gravity``: image stem -> (pitch, roll) in degrees from SfM (``sfm.submodel.gravity_pitch_roll_deg``);
+    ``ground_rows``: image stem -> per-column ground bound in pixels (``sfm.ground.ground_rows_of_submodels``)."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
     gravity = {stem: (round(float(p), 4), round(float(r), 4)) for stem, (p, r) in (gravity or {}).items()}
+    ground_rows = {stem: np.round(np.asarray(rows, np.float64), 1) for stem, rows in (ground_rows or {}).items()}
+    ground_digest = hashlib.sha1()
+    for stem, rows in sorted(ground_rows.items()):
+        ground_digest.update(stem.encode() + rows.tobytes())
     settings = {"site": str(site.root.resolve()), "crossview": conf.to_dict(),
-                "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())}}  # fmt: skip
+                "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())},
+                "ground_rows_sha1": ground_digest.hexdigest()}  # fmt: skip
     config_path = cv_dir / "config.json"
     if hyp_path.exists() and config_path.exists() and read_json_object(config_path) == settings:
         log.info("crossview: reusing %s", hyp_path)
@@ -94,7 +103,8 @@ def run(
     for path in tqdm(site.image_paths, desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None):
         ref_path = site.reference_paths.get(path.stem)
         meta = read_metadata(ref_path) if ref_path is not None else None
-        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta, gravity.get(path.stem))
+        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta, gravity.get(path.stem),
+                      ground_rows.get(path.stem))  # fmt: skip
         images[path.stem] = backend.localize(query, area)
     meta = backend_settings(backend)
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, meta)
@@ -102,8 +112,10 @@ def run(
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
     log.info(
-        "crossview %s: %d images (%d with SfM gravity), %d cells in %d raster(s), top-%d each, %.1f s -> %s",
-        conf.backend, len(images), len(set(gravity) & set(images)), len(area.cells), len(area.rasters), conf.top_k,
+        "crossview %s: %d images (%d with SfM gravity, %d with SfM ground), %d cells in %d raster(s), top-%d each, "
+        "%.1f s -> %s",
+        conf.backend, len(images), len(set(gravity) & set(images)), len(set(ground_rows) & set(images)),
+        len(area.cells), len(area.rasters), conf.top_k,
         time.perf_counter() - started, cv_dir,
     )  # fmt: skip
     return hyps

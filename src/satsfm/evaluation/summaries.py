@@ -13,8 +13,10 @@ Variants (PIPELINE section 7), every error in the challenge metric's frame:
 ``p90_error_m`` / ``p90_heading_error_deg`` are the WRIVA-CVGL metric of the final submission (all
 images, fallbacks included), ``fraction_within_5m`` its share of images within 5 m and
 ``fraction_within_5m_ours`` the cross-view top-1's. ``scale.aligned`` / ``scale.unaligned``: the scale
-of a similarity fitted from the merged ENU model's (its ``faildet`` cameras: flagged outliers kept with
-a part could skew a least-squares fit) / the largest raw SfM submodel's camera centres to the true ones.
+of a similarity fitted from the merged ENU model's (its ``faildet`` cameras) / the largest raw SfM
+submodel's camera centres to the true ones, robustly (LO-RANSAC, inliers within 5 m of the truth): a
+few images placed wrongly, such as four views folded onto a look-alike building 52 m away, are what P90
+and the medians count, and would move a least-squares scale by a quarter (demo: 0.764 against 1.000).
 
 Writes ``OUT/eval/summaries.json``, ``per_image.csv``, ``tables.md`` (Tables 2 and 3) and ``cdf.png``.
 """
@@ -32,13 +34,14 @@ import pycolmap
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.cvgl import CvglScore, score_predictions
 from satsfm.geo.enu import LocalEnu
-from satsfm.geo.similarity import fit_similarity
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.io.submission import Prediction, read_predictions
 from satsfm.io.wriva import WrivaExtrinsics
 
 log = logging.getLogger(__name__)
+
+SCALE_INLIER_M = 5.0
 
 
 def _score(site: str, refs: Mapping[str, WrivaExtrinsics], preds: Mapping[str, Prediction]) -> CvglScore | None:
@@ -54,15 +57,19 @@ def _median(score: CvglScore | None, heading: bool = False) -> float | None:
 
 def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping[str, WrivaExtrinsics],
                     stems: set[str] | None = None) -> float | None:  # fmt: skip
-    """Scale of the least-squares similarity from ``rec``'s camera centres (of ``stems``, default all)
-    to the true ones."""
+    """Scale of the robust similarity from ``rec``'s camera centres (of ``stems``, default all) to the
+    true ones (module docstring); None with fewer than 3 cameras or no consensus."""
     pairs = [(rec.image(i).projection_center(), refs[stem]) for i in rec.reg_image_ids()
              if (stem := Path(rec.image(i).name).stem) in refs and (stems is None or stem in stems)]  # fmt: skip
     if len(pairs) < 3:
         return None
     centres = np.array([c for c, _ in pairs])
     truth = np.array([frame.enu_from_lla(r.lat_deg, r.lon_deg, r.alt_m or 0.0) for _, r in pairs])
-    return float(fit_similarity(centres, truth).scale)
+    options = pycolmap.RANSACOptions()
+    options.max_error = SCALE_INLIER_M
+    options.random_seed = 0
+    result = pycolmap.estimate_sim3d_robust(centres, truth, options)
+    return None if result is None else float(result["tgt_from_src"].scale)
 
 
 def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:

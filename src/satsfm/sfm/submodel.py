@@ -159,17 +159,20 @@ def read_submodels(out_dir: str | Path) -> list[Submodel]:
     return [read_submodel(sfm_dir / s["path"]) for s in read_json_object(sfm_dir / "summary.json")["submodels"]]
 
 
-def gravity_pitch_roll_deg(
-    submodels: Iterable[Submodel], max_median_tilt_deg: float = 10.0
-) -> dict[str, tuple[float, float]]:
+def has_trusted_up(sub: Submodel, max_median_tilt_deg: float = 10.0) -> bool:
+    """Whether ``sub``'s up can be trusted for gravity and ground: its cameras tilt from it by at most
+    ``max_median_tilt_deg`` in the median. Otherwise the up is wrong (a model bent by glued look-alikes:
+    campus, 60 views, median 12.5 deg, pitch errors median 7.8 deg) or the photos are not upright."""
+    return bool(sub.images) and float(np.median([im.tilt_deg for im in sub.images])) <= max_median_tilt_deg
+
+
+def gravity_pitch_roll_deg(submodels: Iterable[Submodel]) -> dict[str, tuple[float, float]]:
     """Each registered image's pitch and roll about its submodel's up (the first submodel holding it),
     for the cross-view matcher; images of a submodel.json without them are left out, and so are the
-    submodels whose cameras tilt from their up by more than ``max_median_tilt_deg`` in the median: their
-    up is wrong (a model bent by glued look-alikes: campus, 60 views, median 12.5 deg, pitch errors
-    median 7.8 deg) or the photos are not upright, and the matcher searches pitch instead."""
+    submodels without a trusted up (``has_trusted_up``): there the matcher searches pitch instead."""
     out: dict[str, tuple[float, float]] = {}
     for sub in submodels:
-        if sub.images and np.median([im.tilt_deg for im in sub.images]) > max_median_tilt_deg:
+        if not has_trusted_up(sub):
             continue
         for im in sub.images:
             if im.pitch_deg is not None and im.roll_deg is not None:

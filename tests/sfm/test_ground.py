@@ -1,0 +1,39 @@
+"""Where each image's ground ends, from the SfM points it observes, against the renderer's ground."""
+
+import numpy as np
+import pytest
+
+from satsfm import sfm
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+from satsfm.sfm.ground import ground_rows_of_submodels
+from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene
+from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
+
+
+@pytest.fixture(scope="module")
+def walk_sfm(campus_walk, tmp_path_factory):
+    return sfm.run(campus_walk, tmp_path_factory.mktemp("walk-ground"), sfm.SfmConfig(num_neighbors=8))
+
+
+def test_facade_feet_bound_the_ground_from_above(campus_walk, walk_sfm):
+    """Below the bound every column sees ground (facades stop there) and most of the ground lies below it."""
+    record, conf = load_site_record(campus_walk)
+    renderer = Renderer(make_scene(conf), GROUND_SUN)
+    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
+    rows_by_stem = ground_rows_of_submodels(walk_sfm.submodels)
+    assert set(rows_by_stem) == {im.name[:-4] for sub in walk_sfm.submodels for im in sub.images}
+    precision, recall, covered = [], [], []
+    for stem, bound in rows_by_stem.items():
+        im = record["images"][stem]
+        R = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
+        truth = renderer.render(camera, R, np.array(im["center_grid_m"])).instance == INSTANCE_GROUND
+        known = np.isfinite(bound)
+        below = np.arange(conf.height)[:, None] > np.where(known, bound, conf.height)[None, :]
+        precision.append((below & truth).sum() / max(below.sum(), 1))
+        recall.append((below & truth)[:, known].sum() / max(truth[:, known].sum(), 1))
+        covered.append(known.mean())
+    print(f"precision median {np.median(precision):.3f} (min {np.min(precision):.3f}), recall median "
+          f"{np.median(recall):.3f}, columns with evidence median {np.median(covered):.2f}")  # fmt: skip
+    assert np.median(precision) >= 0.98 and np.min(precision) >= 0.9
+    assert np.median(recall) >= 0.9
+    assert np.median(covered) >= 0.5
