@@ -178,3 +178,28 @@ def test_few_right_hypotheses_among_many_wrong_still_find_the_origin():
             f"{len(inliers & set(right.tolist()))} of the 8 right images among {len(inliers)} inliers"
         )
     assert errors[16] < 3.0 and errors[1] > 10.0
+
+
+def test_a_right_angle_rotation_that_outvotes_the_truth_is_not_taken():
+    """Streets crossing at right angles: most images also hold a hypothesis turned by 90 deg (scattered,
+    but agreeing on the rotation) and outweigh the images with a right one; only a second rotation
+    candidate finds the truth."""
+    rng = np.random.default_rng(5)
+    q, alpha = _walk(12, rng)
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
+    en = rng.uniform(-150, 150, (12, 3, 2)) + TRUTH.translation
+    hd = rng.uniform(-180, 180, (12, 3))
+    right = np.arange(0, 12, 2)
+    en[right, 0] = true_p[right] + rng.normal(0, 1.0, (6, 2))
+    hd[right, 0] = true_h[right] + rng.normal(0, 2.0, 6)
+    turned = np.arange(12) != 11
+    hd[turned, 1] = true_h[turned] + 90.0 + rng.normal(0, 2.0, turned.sum())
+    hyps = Hypotheses(en, wrap_deg(hd))
+    errors = {}
+    for candidates in (1, 3):
+        result = consensus(q, alpha, hyps, ConsensusConfig(rotation_candidates=candidates))
+        pos = np.linalg.norm(result.similarity.apply(q) - true_p, axis=1) if result.similarity else [np.inf]
+        errors[candidates] = (float(np.median(pos)), result.reliable)
+        print(f"{candidates} rotation candidate(s): median {errors[candidates][0]:.1f} m, {result.reason}")
+    assert errors[3][0] < 2.0 and errors[3][1]
+    assert errors[1][0] > 10.0 or not errors[1][1]

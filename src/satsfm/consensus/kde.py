@@ -5,17 +5,17 @@ yaw ``alpha_i`` (clockwise from the levelled +y). Hypothesis k of image i is an 
 a true heading ``h_ik``. The submodel lands in ENU by a 4-DoF similarity ``p = s R(phi) q + t``, ``R(phi)``
 turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE section 5):
 
-1. rotation: every hypothesis votes ``phi_ik = h_ik - alpha_i``; the mode of a wrapped-Gaussian KDE
-   on a 0.5 deg grid is ``phi*``;
-2. scale: hypotheses agreeing with ``phi*`` (within 3 bandwidths) pair up across images, each pair
+1. rotation: every hypothesis votes ``phi_ik = h_ik - alpha_i``; the ``rotation_candidates`` highest
+   modes of a wrapped-Gaussian KDE on a 0.5 deg grid are the candidates, each taken through 2 and 3;
+2. scale: hypotheses agreeing with the rotation (within 3 bandwidths) pair up across images, each pair
    voting ``s = |p_ik - p_jl| / |q_i - q_j|`` with a weight growing as the squared baseline ``|q_i - q_j|``
    (a seeded sample of at most ``max_scale_pairs``; centres closer than 5% of the model's spread
    skipped); the ``scale_candidates`` highest modes of the KDE over ``log s`` are the candidates;
-3. origin (the paper's ``H_i``): per candidate scale ``s``, ``t_ik = p_ik - s R(phi*) q_i`` and the densest
-   cell of a binned 2-D KDE with bandwidth-sized cells; ``s*`` is the candidate whose cell gathers the
-   most images (``sum_i max_k w_ik exp(-|t_ik - cell|^2 / 2 sigma^2)``), and ``O`` the mode of a finer
-   KDE at ``s*`` (half-bandwidth cells, then mean shift on the votes); each image's hypothesis nearest
-   ``O`` within ``delta`` is its inlier;
+3. origin (the paper's ``H_i``): per candidate rotation ``phi`` and scale ``s``, ``t_ik = p_ik - s R(phi)
+   q_i`` and the densest cell of a binned 2-D KDE with bandwidth-sized cells; ``(phi*, s*)`` is the
+   candidate whose cell gathers the most images (``sum_i max_k w_ik exp(-|t_ik - cell|^2 / 2 sigma^2)``),
+   and ``O`` the mode of a finer KDE there (half-bandwidth cells, then mean shift on the votes); each
+   image's hypothesis nearest ``O`` within ``delta`` is its inlier;
 4. refine: least-squares 2-D similarity on the inliers, inliers re-chosen by their residual to it,
    a few times;
 5. confidence: ``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2) / N`` after the refinement, about the
@@ -48,6 +48,12 @@ class ConsensusConfig:
     min_confidence: float = 0.25
     min_inliers: int = 3
     max_scale_pairs: int = 20000
+    rotation_candidates: int = 3
+    """The highest modes of the rotation KDE each tried (with their scale candidates): on streets that
+    cross at right angles, hypotheses turned by 90 deg can outweigh the right ones (two-zones, a 7-image
+    submodel: 7.1 against 6.0 votes, 5 of its 7 images with a right hypothesis)."""
+    rotation_min_fraction: float = 0.5
+    """... if their density is at least this fraction of the highest."""
     scale_candidates: int = 16
     """The highest modes of the scale KDE each tried for the origin, the one gathering the most images
     winning: with few right hypotheses among many wrong ones, pairs of wrong ones outvote the scale (in
@@ -118,16 +124,22 @@ def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
     return ConsensusResult(None, np.full(n, -1), 0.0, False, reason, diagnostics)
 
 
-def _circular_mode_deg(angles_deg: np.ndarray, weights: np.ndarray, bandwidth_deg: float) -> tuple[float, float]:
-    """Mode of a wrapped-Gaussian KDE on a 0.5 deg grid, and its density relative to the total weight."""
+def _circular_modes_deg(angles_deg: np.ndarray, weights: np.ndarray, bandwidth_deg: float, most: int,
+                        min_fraction: float) -> list[tuple[float, float]]:  # fmt: skip
+    """The ``most`` highest local maxima of a wrapped-Gaussian KDE on a 0.5 deg grid at least
+    ``min_fraction`` as high as the highest, highest first, each with its density relative to the total
+    weight."""
     grid = np.arange(-180.0, 180.0, 0.5)
     bins = np.round((wrap_deg(angles_deg) + 180.0) / 0.5).astype(int) % len(grid)
     hist = np.bincount(bins, weights=weights, minlength=len(grid))
     offsets = np.arange(-len(grid) // 2, len(grid) // 2) * 0.5
     kernel = np.exp(-0.5 * (offsets / bandwidth_deg) ** 2)
     density = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(np.fft.ifftshift(kernel))))
-    k = int(np.argmax(density))
-    return float(grid[k]), float(density[k] / max(weights.sum(), 1e-12))
+    peaks = np.nonzero((density > np.roll(density, 1)) & (density >= np.roll(density, -1)))[0]
+    peaks = peaks[np.argsort(-density[peaks])][:most] if len(peaks) else np.array([int(np.argmax(density))])
+    peaks = peaks[density[peaks] >= min_fraction * density[peaks[0]]]
+    total = max(float(weights.sum()), 1e-12)
+    return [(float(grid[k]), float(density[k] / total)) for k in peaks]
 
 
 def _linear_modes(values: np.ndarray, weights: np.ndarray, bandwidth: float, most: int) -> list[float]:
@@ -143,6 +155,29 @@ def _linear_modes(values: np.ndarray, weights: np.ndarray, bandwidth: float, mos
     peaks = peaks[np.argsort(-density[peaks])][:most]
     centres = 0.5 * (edges[:-1] + edges[1:])
     return [float(centres[k]) for k in peaks] or [float(centres[int(np.argmax(density))])]
+
+
+def _scale_votes(q: np.ndarray, p: np.ndarray, weights: np.ndarray, agree: np.ndarray, spread: float,
+                 conf: ConsensusConfig) -> list[float] | str:  # fmt: skip
+    """Step 2 for one rotation: the candidate scales, or why there are none."""
+    rows, cols = np.nonzero(agree)
+    if len(rows) < 2 or spread <= 0:
+        return "no two images agree on the rotation, or all camera centres coincide"
+    a, b = np.triu_indices(len(rows), 1)
+    if len(a) > conf.max_scale_pairs:
+        pick = np.random.default_rng(conf.seed).choice(len(a), conf.max_scale_pairs, replace=False)
+        a, b = a[pick], b[pick]
+    keep = rows[a] != rows[b]
+    a, b = a[keep], b[keep]
+    dq = np.linalg.norm(q[rows[a]] - q[rows[b]], axis=1)
+    dp = np.linalg.norm(p[rows[a], cols[a]] - p[rows[b], cols[b]], axis=1)
+    ok = (dq > 0.05 * spread) & (dp > 0)
+    if ok.sum() < 1:
+        return "no image pair fixes the scale (centres coincide or hypotheses are identical)"
+    log_s = np.log(dp[ok] / dq[ok])
+    # long baselines fix the scale best: a pair's vote counts with its squared baseline
+    pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok] * (dq[ok] / spread) ** 2
+    return [float(np.exp(v)) for v in _linear_modes(log_s, pair_w, conf.log_scale_bandwidth, conf.scale_candidates)]
 
 
 def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float, fine: bool = True) -> np.ndarray:
@@ -203,47 +238,29 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     if images_with_votes < conf.min_inliers:
         return _failed(n, f"only {images_with_votes} image(s) with finite hypotheses and poses")
 
-    # 1. rotation
+    # 1.-3. rotation, scale and origin: every candidate rotation with its candidate scales; the pair whose
+    # origin gathers the most images wins
     phi = wrap_deg(np.where(valid, h - alpha[:, None], 0.0))
-    phi_star, rotation_density = _circular_mode_deg(phi[valid], weights[valid], conf.rotation_bandwidth_deg)
-    agree = valid & (np.abs(wrap_deg(phi - phi_star)) <= 3 * conf.rotation_bandwidth_deg)
-
-    # 2. scale
-    rows, cols = np.nonzero(agree)
     spread = float(np.sqrt(((q[np.isfinite(q).all(axis=1)] - np.nanmean(q, axis=0)) ** 2).sum(axis=1).mean()))
-    if len(rows) < 2 or spread <= 0:
-        return _failed(n, "no two images agree on the rotation, or all camera centres coincide",
-                       rotation_deg=phi_star)  # fmt: skip
-    rng = np.random.default_rng(conf.seed)
-    a, b = np.triu_indices(len(rows), 1)
-    if len(a) > conf.max_scale_pairs:
-        pick = rng.choice(len(a), conf.max_scale_pairs, replace=False)
-        a, b = a[pick], b[pick]
-    keep = rows[a] != rows[b]
-    a, b = a[keep], b[keep]
-    dq = np.linalg.norm(q[rows[a]] - q[rows[b]], axis=1)
-    dp = np.linalg.norm(p[rows[a], cols[a]] - p[rows[b], cols[b]], axis=1)
-    ok = (dq > 0.05 * spread) & (dp > 0)
-    if ok.sum() < 1:
-        return _failed(n, "no image pair fixes the scale (centres coincide or hypotheses are identical)",
-                       rotation_deg=phi_star)  # fmt: skip
-    log_s = np.log(dp[ok] / dq[ok])
-    # long baselines fix the scale best: a pair's vote counts with its squared baseline
-    pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok] * (dq[ok] / spread) ** 2
-    scale_votes = [float(np.exp(v)) for v in _linear_modes(log_s, pair_w, conf.log_scale_bandwidth,
-                                                            conf.scale_candidates)]  # fmt: skip
-
-    # 3. origin, at each candidate scale: the one whose origin gathers the most images wins
-    rot = rot_cw(phi_star)
-    best = None
-    for s_vote in scale_votes:
-        t = p - s_vote * (q @ rot.T)[:, None, :]
-        o = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m, fine=False)
-        d = np.where(agree, np.linalg.norm(t - o, axis=-1), np.inf)
-        support = float((weights * np.exp(-0.5 * (d / conf.origin_bandwidth_m) ** 2)).max(axis=1).sum())
-        if best is None or support > best[0]:
-            best = (support, s_vote, t)
-    _, s_star, t = best
+    best, failure = None, ""
+    for phi_c, density_c in _circular_modes_deg(phi[valid], weights[valid], conf.rotation_bandwidth_deg,
+                                                conf.rotation_candidates, conf.rotation_min_fraction):  # fmt: skip
+        agree_c = valid & (np.abs(wrap_deg(phi - phi_c)) <= 3 * conf.rotation_bandwidth_deg)
+        scales = _scale_votes(q, p, weights, agree_c, spread, conf)
+        if isinstance(scales, str):
+            failure = failure or scales
+            continue
+        rot = rot_cw(phi_c)
+        for s_vote in scales:
+            t_c = p - s_vote * (q @ rot.T)[:, None, :]
+            o = _origin_mode(t_c[agree_c], weights[agree_c], conf.origin_bandwidth_m, fine=False)
+            d = np.where(agree_c, np.linalg.norm(t_c - o, axis=-1), np.inf)
+            support = float((weights * np.exp(-0.5 * (d / conf.origin_bandwidth_m) ** 2)).max(axis=1).sum())
+            if best is None or support > best[0]:
+                best = (support, phi_c, density_c, agree_c, s_vote, t_c)
+    if best is None:
+        return _failed(n, failure)
+    _, phi_star, rotation_density, agree, s_star, t = best
     origin = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
     dist = np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf)
     chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
@@ -268,6 +285,6 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         f"unreliable: confidence {confidence:.2f} < {conf.min_confidence}" if confidence < conf.min_confidence
         else f"unreliable: {n_inliers} inliers < {conf.min_inliers}")  # fmt: skip
     diagnostics = {"rotation_vote_deg": phi_star, "rotation_density": rotation_density, "scale_vote": s_star,
-                   "origin_vote": origin.tolist(), "n_inliers": n_inliers, "inlier_fraction": n_inliers / n,
-                   "n_scale_pairs": int(ok.sum())}  # fmt: skip
+                   "origin_vote": origin.tolist(), "n_inliers": n_inliers,
+                   "inlier_fraction": n_inliers / n}  # fmt: skip
     return ConsensusResult(sim, chosen, confidence, reliable, reason, diagnostics)
