@@ -2,7 +2,11 @@
 
 import json
 import re
+import shutil
+import subprocess
 
+import cv2
+import numpy as np
 import pytest
 
 from satsfm.cli import main
@@ -21,6 +25,26 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     assert set(summary["timings_s"]) == {"crossview_s", "sfm_s", "align_s"}
     # a second demo reuses the site and every finished stage
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0
+    _check_renders_in_headless_chromium(tmp_path / "run" / "report.html", tmp_path / "report.png")
+
+
+def _check_renders_in_headless_chromium(page, screenshot):
+    """A screenshot of the page in headless Chromium (Debian's package; .ci/run installs it where it can)
+    shows the satellite map: a colourful block under the title, not a blank or broken page."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("no chromium on this machine: the render check needs it")
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={screenshot.parent / 'chromium-profile'}", "--hide-scrollbars",
+             "--window-size=1280,1600", f"--screenshot={screenshot}"]  # fmt: skip
+    subprocess.run([chromium, *flags, page.resolve().as_uri()], check=True, capture_output=True, timeout=120)
+    image = cv2.imread(str(screenshot))
+    assert image is not None and image.shape[:2] == (1600, 1280)
+    saturation = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)[..., 1]
+    coloured = saturation > 40  # the ortho and the cameras; text and tables are gray
+    rows = np.nonzero(coloured.mean(axis=1) > 0.3)[0]
+    assert len(rows) > 300, f"only {len(rows)} rows of the screenshot show the map"
 
 
 @pytest.mark.slow
