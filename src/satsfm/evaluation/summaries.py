@@ -16,7 +16,7 @@ images, fallbacks included), ``fraction_within_5m`` its share of images within 5
 of a similarity fitted from the merged ENU model's (its ``faildet`` cameras) / the largest raw SfM
 submodel's camera centres to the true ones, robustly (LO-RANSAC, inliers within 5 m of the truth): a
 few images placed wrongly, such as four views folded onto a look-alike building 52 m away, are what P90
-and the medians count, and would move a least-squares scale by a quarter (demo: 0.764 against 1.000).
+and the medians count, and would move a least-squares scale by a quarter (demo: 0.764 against 0.995).
 
 Writes ``OUT/eval/summaries.json``, ``per_image.csv``, ``tables.md`` (Tables 2 and 3) and ``cdf.png``.
 """
