@@ -54,7 +54,7 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     consensus turns the rest into sub-metre poses at metric scale. The last four views face the
     look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps the final
     P90 near 6 m. Measured: +Fail.Det. 0.20 m / 0.64 deg (21 images), scale 0.995, P90 5.72 m (baseline
-    5.92 m), the same to the bit in every run."""
+    5.92 m), the same in every run measured."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]

@@ -185,8 +185,8 @@ def incremental_mapping(
 ) -> dict[int, pycolmap.Reconstruction]:
     """All disjoint models (incremental mapper), with initialisation relaxed for forward-walking sequences."""
     options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = conf.mapping_num_threads
-    options.random_seed = conf.seed
+    options.num_threads = options.mapper.num_threads = conf.mapping_num_threads
+    options.random_seed = options.mapper.random_seed = options.triangulation.random_seed = conf.seed
     options.multiple_models = True
     options.min_model_size = conf.min_model_size
     options.max_model_overlap = 1  # nearly disjoint submodels (COLMAP requires > 0)
