@@ -124,6 +124,20 @@ def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
     return ConsensusResult(None, np.full(n, -1), 0.0, False, reason, diagnostics)
 
 
+def _highest_peaks(density: np.ndarray, most: int, circular: bool) -> np.ndarray:
+    """Indices of the ``most`` highest local maxima of a sampled density, highest first (its maximum when
+    it has no strict peak); ``circular``: the ends are neighbours."""
+    if circular:
+        before, after = np.roll(density, 1), np.roll(density, -1)
+    else:
+        padded = np.concatenate([[-np.inf], density, [-np.inf]])
+        before, after = padded[:-2], padded[2:]
+    peaks = np.nonzero((density > before) & (density >= after))[0]
+    if len(peaks) == 0:
+        return np.array([int(np.argmax(density))])
+    return peaks[np.argsort(-density[peaks], kind="stable")][:most]
+
+
 def _circular_modes_deg(angles_deg: np.ndarray, weights: np.ndarray, bandwidth_deg: float, most: int,
                         min_fraction: float) -> list[tuple[float, float]]:  # fmt: skip
     """The ``most`` highest local maxima of a wrapped-Gaussian KDE on a 0.5 deg grid at least
@@ -135,8 +149,7 @@ def _circular_modes_deg(angles_deg: np.ndarray, weights: np.ndarray, bandwidth_d
     offsets = np.arange(-len(grid) // 2, len(grid) // 2) * 0.5
     kernel = np.exp(-0.5 * (offsets / bandwidth_deg) ** 2)
     density = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(np.fft.ifftshift(kernel))))
-    peaks = np.nonzero((density > np.roll(density, 1)) & (density >= np.roll(density, -1)))[0]
-    peaks = peaks[np.argsort(-density[peaks])][:most] if len(peaks) else np.array([int(np.argmax(density))])
+    peaks = _highest_peaks(density, most, circular=True)
     peaks = peaks[density[peaks] >= min_fraction * density[peaks[0]]]
     total = max(float(weights.sum()), 1e-12)
     return [(float(grid[k]), float(density[k] / total)) for k in peaks]
@@ -150,11 +163,8 @@ def _linear_modes(values: np.ndarray, weights: np.ndarray, bandwidth: float, mos
     hist, _ = np.histogram(values, bins=edges, weights=weights)
     x = np.arange(-12, 13) * step
     density = np.convolve(hist, np.exp(-0.5 * (x / bandwidth) ** 2), mode="same")
-    padded = np.concatenate([[-np.inf], density, [-np.inf]])
-    peaks = np.nonzero((density > padded[:-2]) & (density >= padded[2:]))[0]
-    peaks = peaks[np.argsort(-density[peaks])][:most]
     centres = 0.5 * (edges[:-1] + edges[1:])
-    return [float(centres[k]) for k in peaks] or [float(centres[int(np.argmax(density))])]
+    return [float(centres[k]) for k in _highest_peaks(density, most, circular=False)]
 
 
 def _scale_votes(q: np.ndarray, p: np.ndarray, weights: np.ndarray, agree: np.ndarray, spread: float,
