@@ -128,16 +128,14 @@ def _crossview_config(args: argparse.Namespace):
 
 def _cmd_crossview(args: argparse.Namespace) -> int:
     from satsfm.crossview.pipeline import run
-    from satsfm.sfm.ground import ground_rows_of_submodels
-    from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodels
+    from satsfm.sfm.submodel import read_submodels
 
     submodels = read_submodels(args.out) if (Path(args.out) / "sfm" / "summary.json").exists() else []
-    gravity = gravity_pitch_roll_deg(submodels)
-    hyps = run(args.site_dir, args.out, _crossview_config(args), gravity=gravity,
-               ground_rows=ground_rows_of_submodels(submodels))  # fmt: skip
+    hyps = run(args.site_dir, args.out, _crossview_config(args), submodels=submodels)
     label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
+    registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)
     print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each "
-          f"({len(gravity)} with pitch, roll and ground from {Path(args.out) / 'sfm'}); "
+          f"({len(registered)} registered in {Path(args.out) / 'sfm'}: pitch, roll and ground from there); "
           f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
     return 0
 

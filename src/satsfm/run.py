@@ -29,9 +29,7 @@ from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
 from satsfm.sfm import SfmConfig
 from satsfm.sfm import run as sfm_run
-from satsfm.sfm.ground import ground_rows_of_submodels
 from satsfm.sfm.pairs import PosePrior
-from satsfm.sfm.submodel import gravity_pitch_roll_deg
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +73,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
         with timed("sfm"):
             sfm = sfm_run(site.root, out_dir, conf.sfm)
         with timed("crossview"):
-            crossview_run(site.root, out_dir, conf.crossview, gravity=gravity_pitch_roll_deg(sfm.submodels),
-                          ground_rows=ground_rows_of_submodels(sfm.submodels))  # fmt: skip
+            crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels)
     with timed("align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}

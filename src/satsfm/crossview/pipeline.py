@@ -3,9 +3,9 @@
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
 ``OUT/crossview/config.json``. A rerun with the same settings reuses the finished hypotheses.
-With SfM submodels already built, each registered image's pitch and roll come from its submodel's
-gravity (``gravity``) instead of the backend's own search, and where its ground ends from the points it
-observes (``ground_rows``, ``satsfm.sfm.ground``).
+Given SfM submodels already built, each registered image's pitch and roll come from its submodel's
+gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the backend's own search, and where its
+ground ends from the points it observes (``sfm.ground.ground_rows_of_submodels``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,6 +28,8 @@ from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
 from satsfm.io.wriva import read_metadata
+from satsfm.sfm.ground import ground_rows_of_submodels
+from satsfm.sfm.submodel import Submodel, gravity_pitch_roll_deg
 
 log = logging.getLogger(__name__)
 
@@ -74,17 +76,16 @@ def run(
     site_dir: str | Path,
     out_dir: str | Path,
     conf: CrossviewConfig | None = None,
-    gravity: Mapping[str, tuple[float, float]] | None = None,
-    ground_rows: Mapping[str, np.ndarray] | None = None,
+    submodels: Sequence[Submodel] = (),
 ) -> HypothesisSet:
-    """``gravity``: image stem -> (pitch, roll) in degrees from SfM (``sfm.submodel.gravity_pitch_roll_deg``);
-    ``ground_rows``: image stem -> per-column ground bound in pixels (``sfm.ground.ground_rows_of_submodels``)."""
+    """``submodels``: the site's SfM submodels, when built (see the module docstring)."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
-    gravity = {stem: (round(float(p), 4), round(float(r), 4)) for stem, (p, r) in (gravity or {}).items()}
-    ground_rows = {stem: np.round(np.asarray(rows, np.float64), 1) for stem, rows in (ground_rows or {}).items()}
+    gravity = {stem: (round(float(p), 4), round(float(r), 4))
+               for stem, (p, r) in gravity_pitch_roll_deg(submodels).items()}  # fmt: skip
+    ground_rows = {stem: np.round(rows, 1) for stem, rows in ground_rows_of_submodels(submodels).items()}
     ground_digest = hashlib.sha1()
     for stem, rows in sorted(ground_rows.items()):
         ground_digest.update(stem.encode() + rows.tobytes())
