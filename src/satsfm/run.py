@@ -11,10 +11,7 @@ step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,6 +27,7 @@ from satsfm.io.site import load_site
 from satsfm.sfm import SfmConfig
 from satsfm.sfm import run as sfm_run
 from satsfm.sfm.pairs import PosePrior
+from satsfm.timing import timed
 
 log = logging.getLogger(__name__)
 
@@ -58,23 +56,17 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     write_json(out_dir / "config.json", {"site": str(site.root.resolve()), **asdict(conf)})
     timings: dict[str, float] = {}
 
-    @contextlib.contextmanager
-    def timed(stage: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        yield
-        timings[f"{stage}_s"] = time.perf_counter() - t0
-
     if conf.priors_for_sfm:
-        with timed("crossview"):
+        with timed(timings, "crossview"):
             hyps = crossview_run(site.root, out_dir, conf.crossview)
-        with timed("sfm"):
+        with timed(timings, "sfm"):
             sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
     else:
-        with timed("sfm"):
+        with timed(timings, "sfm"):
             sfm = sfm_run(site.root, out_dir, conf.sfm)
-        with timed("crossview"):
+        with timed(timings, "crossview"):
             crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels)
-    with timed("align"):
+    with timed(timings, "align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
     if site.reference_paths:

@@ -15,13 +15,11 @@ Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, 
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import logging
 import shutil
-import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +44,7 @@ from satsfm.sfm.pairs import (
 )
 from satsfm.sfm.retrieval import Vlad, query_expansion, top_k_similar
 from satsfm.sfm.submodel import Submodel, read_submodel, write_submodel
+from satsfm.timing import timed
 
 log = logging.getLogger(__name__)
 
@@ -185,15 +184,8 @@ def run(
     counts: dict[str, int] = {}
     progress = tqdm(total=len(STEPS), desc="sfm", unit="step", leave=False, disable=None)
 
-    @contextlib.contextmanager
-    def timed(step: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        yield
-        timings[f"{step}_s"] = time.perf_counter() - t0
-        progress.update()
-
     with colmap.colmap_log_to(sfm_dir / "logs"):
-        with timed("features"):
+        with timed(timings, "features", progress.update):
             groups = camera_groups(site, infos, conf)
             if not steps.is_done("features"):
                 database.unlink(missing_ok=True)
@@ -202,19 +194,19 @@ def run(
                 steps.mark("features")
 
         pairs_path = sfm_dir / "pairs.txt"
-        with timed("pairs"):
+        with timed(timings, "pairs", progress.update):
             if not steps.is_done("pairs"):
                 write_pairs(pairs_path, select_pairs(database, names, conf, priors))
                 steps.mark("pairs")
             counts["pairs"] = len(read_pairs(pairs_path))
 
-        with timed("matches"):
+        with timed(timings, "matches", progress.update):
             if not steps.is_done("matches"):
                 colmap.match_pairs(database, pairs_path, conf)
                 steps.mark("matches")
 
         pruned_path = sfm_dir / "pruned_pairs.json"
-        with timed("prune"):
+        with timed(timings, "prune", progress.update):
             if not steps.is_done("prune"):
                 verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
                 pruned = prune_pairs(verified, conf, priors)
@@ -225,7 +217,7 @@ def run(
             counts["verified_pairs"] = pruned_record["verified"]
             counts["pruned_pairs"] = len(pruned_record["pruned"])
 
-        with timed("mapping"):
+        with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
                 calibrate = conf.self_calibrate and any(spec is None for spec, _ in groups)
                 _map(database, site, sfm_dir, conf, len(names), calibrate=calibrate)
