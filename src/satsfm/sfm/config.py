@@ -44,8 +44,9 @@ class SfmConfig:
     mapping_num_threads: int = 1
     """Mapping and bundle adjustment. With two threads Ceres sums in a scheduling-dependent order: two
     mappings of one 40-image database put camera centres 5e-15 apart, and an incremental mapper can grow
-    that. One thread: identical models, in the same time at 40 and 120 images, 82 s against 78 s at 300
-    (Ceres threads only large problems)."""
+    that. One thread: identical models in repeated runs here (one CI run of a 14-image walk still put a
+    camera 7e-4 units off), in the same time at 40 and 120 images, 82 s against 78 s at 300 (Ceres
+    threads only large problems)."""
     min_num_inliers: int = 30
     """Verification: COLMAP's default 15 lets random pairs through (sfm_notes.md)."""
     min_inlier_ratio: float = 0.6
