@@ -66,13 +66,17 @@ def test_two_zones_give_two_submodels(tmp_path):
     record, _ = load_site_record(site)
     result = sfm.run(site, tmp_path / "out")
     print("\ntwo-zones:")
-    _report(result, record)
+    rows = _report(result, record)
     zones_of = [{record["images"][Path(n).stem]["zone"] for n in s.names} for s in result.submodels]
     print(f"  zones per submodel {zones_of}, {result.summary['num_registered']}/120 registered")
     assert all(len(z) == 1 for z in zones_of)  # no submodel spans both zones
+    for n, median_m, _, up_deg in rows:
+        if n >= 10:  # each is right (a planar start once built one 10.5 m off, upside down)
+            assert median_m <= 0.5
+            assert up_deg <= 2.0
     # Not yet met: one submodel per zone. Zone 0 maps into one (55 images, registration at >= 12 inliers and
-    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6): corner views with
-    # fewer matches still break its loop, and one of them is a bad 24-image model; see issue 4's note.
+    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6): views of bare
+    # lawn and road match nothing (0 to 51 raw matches with their neighbours), which breaks its loop twice.
     assert len(result.submodels) <= 4
     assert result.summary["num_registered"] >= 110
 

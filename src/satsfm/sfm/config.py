@@ -57,9 +57,14 @@ class SfmConfig:
     without priors) | none. See ``satsfm.sfm.doppelganger``."""
     min_model_size: int = 3
     init_min_num_inliers: int = 50
-    init_min_tri_angle_deg: float = 4.0
+    init_min_tri_angle_deg: float = 8.0
     init_max_forward_motion: float = 0.99
-    """COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences."""
+    """COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences. At 4 deg a
+    two-zones submodel (120 images) started from a pair 2.6 m apart seeing mostly flat ground and one
+    facade (a PLANAR two-view geometry): its relative rotation came out 12 deg wrong, every later image
+    followed (centre errors 10.5 m median after a similarity fit, up 177 deg off, reprojection 0.69 px
+    against 0.21-0.27 px for the other submodels); at 8 deg it starts elsewhere and is right (0.21 m).
+    Lund (29 of 29) and the demo site map the same at 8 deg."""
     abs_pose_min_num_inliers: int = 12
     abs_pose_min_inlier_ratio: float = 0.15
     """Registration of a new image (COLMAP: 30 inliers at ratio 0.25): verified pairs already have >= 30
