@@ -53,7 +53,7 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     with SfM's gravity and ground rows the matcher's top-1 is right for 42% of the views, and the
     consensus turns the rest into sub-metre poses at metric scale. The last four views face the
     look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps the final
-    P90 near 6 m. Measured: +Fail.Det. 0.20 m / 0.64 deg (21 images), scale 0.995, P90 5.72 m (baseline
+    P90 near 6 m. Measured: +Fail.Det. 0.20 m / 0.64 deg (21 images), scale 0.994, P90 5.73 m (baseline
     5.92 m), the same in every run measured."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]

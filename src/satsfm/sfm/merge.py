@@ -5,7 +5,7 @@ register up to ``max_model_overlap`` of the earlier models' images in it. Two mo
 least ``merge_min_common_images`` images are aligned by the reprojections of the common images' points
 (``pycolmap.align_reconstructions_via_reprojections``); the smaller one's other images join the larger
 with that similarity, all points are triangulated anew from the database's verified matches with the
-poses fixed (``pycolmap.triangulate_points``), and the union is bundle-adjusted with the cameras fixed.
+poses fixed (``pycolmap.triangulate_points``), and the union is bundle-adjusted (intrinsics fixed).
 A union is kept only if its mean reprojection error stays within ``merge_max_reprojection_error_px``.
 An image still in two models afterwards stays in the larger only.
 """
