@@ -75,7 +75,7 @@ def test_two_zones_give_two_submodels(tmp_path):
             assert median_m <= 0.5
             assert up_deg <= 2.0
     # Not yet met: one submodel per zone. Zone 0 maps into one (55 images, registration at >= 12 inliers and
-    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 into two (31 / 24, from the mapper's 26 / 24 / 25
+    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 into two (30 / 25, from the mapper's 26 / 24 / 25
     # sharing 18 and 2 images): views of bare lawn and road match nothing (0 to 51 raw matches with their
     # neighbours) and views of the divider's window grid get poses 1-4 m off, which breaks its loop twice.
     assert len(result.submodels) <= 3

@@ -65,9 +65,15 @@ def test_two_parts_sharing_four_images_merge_back_into_one_metric_model(walk_run
 
 def test_parts_sharing_two_images_stay_apart_and_share_none(walk_run, campus_walk, tmp_path):
     parts, names = _split_walk(walk_run, 2, tmp_path)
-    larger = max(parts, key=lambda r: r.num_reg_images())
+    shared = _names(parts[0]) & _names(parts[1])
+    observed = {n: [p.find_image_with_name(n).num_points3D for p in parts] for n in shared}
     merged, tried = _merge(parts, walk_run, campus_walk, tmp_path)
     assert len(merged) == 2 and not tried
     assert not _names(merged[0]) & _names(merged[1])
     assert _names(merged[0]) | _names(merged[1]) == set(names)
-    assert _names(merged[0]) == _names(larger)  # the shared images stay in the larger part
+    # each merged model is one part, less the shared images it observes fewer points of than the other part
+    from_part = [next(m for m in merged if (_names(part) - shared) <= _names(m)) for part in parts]
+    for name, points in observed.items():
+        kept_in = [k for k in (0, 1) if name in _names(from_part[k])]
+        print(f"{name}: {points[0]} / {points[1]} points in the two parts, kept in part {kept_in}")
+        assert kept_in == [int(np.argmax(points))]

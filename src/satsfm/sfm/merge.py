@@ -7,7 +7,7 @@ least ``merge_min_common_images`` images are aligned by the reprojections of the
 with that similarity, all points are triangulated anew from the database's verified matches with the
 poses fixed (``pycolmap.triangulate_points``), and the union is bundle-adjusted (intrinsics fixed).
 A union is kept only if its mean reprojection error stays within ``merge_max_reprojection_error_px``.
-An image still in two models afterwards stays in the larger only.
+An image still in two models afterwards stays in the one where it observes the most points.
 """
 
 from __future__ import annotations
@@ -56,13 +56,18 @@ def _union(base: pycolmap.Reconstruction, other: pycolmap.Reconstruction, base_f
 
 
 def _drop_shared(recs: list[pycolmap.Reconstruction]) -> None:
-    """Each image only in the largest model holding it (``recs`` largest first)."""
-    seen: set[str] = set()
-    for rec in recs:
+    """Each image only in the model where it observes the most points (the larger one on a tie; ``recs``
+    largest first): the mapper's last registrations in a model are its weakest."""
+    holders: dict[str, list[tuple[int, int]]] = {}  # name -> (points observed, model index)
+    for k, rec in enumerate(recs):
         for name, image_id in _names(rec).items():
-            if name in seen:
-                rec.deregister_frame(rec.image(image_id).frame_id)
-        seen.update(_names(rec))
+            holders.setdefault(name, []).append((rec.image(image_id).num_points3D, -k))
+    for name, held in holders.items():
+        keep = -max(held)[1]
+        for _, minus_k in held:
+            if -minus_k != keep:
+                rec = recs[-minus_k]
+                rec.deregister_frame(rec.find_image_with_name(name).frame_id)
 
 
 def merge_overlapping(
