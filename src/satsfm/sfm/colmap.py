@@ -180,14 +180,20 @@ def read_descriptors(database: Path) -> dict[str, np.ndarray]:
                 for im in db.read_all_images()}  # fmt: skip
 
 
-def mapping_options(conf: SfmConfig) -> pycolmap.IncrementalPipelineOptions:
-    """The incremental mapper's options: all models, initialisation relaxed for forward-walking sequences."""
+def incremental_mapping(
+    database: Path, image_dir: Path, out_dir: Path, conf: SfmConfig, next_image: Callable[[], None] = lambda: None
+) -> dict[int, pycolmap.Reconstruction]:
+    """All disjoint models (incremental mapper), with initialisation relaxed for forward-walking sequences."""
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = options.mapper.num_threads = conf.mapping_num_threads
     options.random_seed = options.mapper.random_seed = options.triangulation.random_seed = conf.seed
     options.multiple_models = True
     options.min_model_size = conf.min_model_size
-    options.max_model_overlap = conf.max_model_overlap
+    # Nearly disjoint submodels (COLMAP requires > 0). Tried: 20, with models sharing >= 3 images joined
+    # (commit dafdd8c): two-zones (120 images) zone 1 in 30 + 25 images instead of 26 + 24 + 6, but on
+    # degraded-4 a second model grew into one folded 18-image model whose up tilted 1 deg, and the
+    # cross-view stage lost to it: final within 5 m 85% -> 57.5%. Reverted.
+    options.max_model_overlap = 1
     options.mapper.init_min_num_inliers = conf.init_min_num_inliers
     options.mapper.init_min_tri_angle = conf.init_min_tri_angle_deg
     options.mapper.init_max_forward_motion = conf.init_max_forward_motion
@@ -199,16 +205,8 @@ def mapping_options(conf: SfmConfig) -> pycolmap.IncrementalPipelineOptions:
     options.ba_refine_focal_length = False
     options.ba_refine_extra_params = False
     options.ba_refine_principal_point = False
-    return options
-
-
-def incremental_mapping(
-    database: Path, image_dir: Path, out_dir: Path, conf: SfmConfig, next_image: Callable[[], None] = lambda: None
-) -> dict[int, pycolmap.Reconstruction]:
-    """All models of the incremental mapper (they may share up to ``conf.max_model_overlap`` images)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    return pycolmap.incremental_mapping(database, image_dir, out_dir, options=mapping_options(conf),
-                                        next_image_callback=next_image)  # fmt: skip
+    return pycolmap.incremental_mapping(database, image_dir, out_dir, options=options, next_image_callback=next_image)
 
 
 def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: int) -> dict[int, list[float]]:

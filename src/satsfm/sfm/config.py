@@ -56,11 +56,6 @@ class SfmConfig:
     """Doppelganger pruning: geo (cut edges between images that confident priors put far apart; a no-op
     without priors) | none. See ``satsfm.sfm.doppelganger``."""
     min_model_size: int = 3
-    max_model_overlap: int = 20
-    """Images a new model may share with earlier ones; shared images are what ``satsfm.sfm.merge`` joins
-    models by (COLMAP requires > 0)."""
-    merge_min_common_images: int = 3
-    merge_max_reprojection_error_px: float = 1.0
     init_min_num_inliers: int = 50
     init_min_tri_angle_deg: float = 8.0
     init_max_forward_motion: float = 0.99

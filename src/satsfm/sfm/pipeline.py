@@ -7,12 +7,10 @@ step and everything after it):
 2. ``pairs``: VLAD retrieval top-N (exhaustive for small collections), plus spatial pairs from priors;
 3. ``matches``: matching and strict geometric verification of the listed pairs;
 4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given);
-5. ``mapping``: incremental mapping into every model, models that share images joined
-   (``satsfm.sfm.merge``), each written with its ``submodel.json``.
+5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``.
 
 Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``logs/colmap.log.*``,
-``merges.json``, ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing size),
-``summary.json``.
+``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing size), ``summary.json``.
 """
 
 from __future__ import annotations
@@ -35,7 +33,6 @@ from satsfm.io.wriva import read_metadata
 from satsfm.sfm import colmap
 from satsfm.sfm.config import SfmConfig
 from satsfm.sfm.doppelganger import PrunedPair, prune_by_priors
-from satsfm.sfm.merge import merge_overlapping
 from satsfm.sfm.pairs import (
     PosePrior,
     exhaustive_pairs,
@@ -51,7 +48,6 @@ from satsfm.timing import timed
 
 log = logging.getLogger(__name__)
 
-MERGES_JSON = "merges.json"
 STEPS = ("features", "pairs", "matches", "prune", "mapping")
 STEP_SETTINGS = {
     "features": ("intrinsics", "max_image_size", "max_num_features"),
@@ -59,8 +55,7 @@ STEP_SETTINGS = {
               "prior_max_heading_diff_deg", "retrieval_with_priors", "seed"),
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
     "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
-    "mapping": ("min_model_size", "max_model_overlap", "merge_min_common_images", "merge_max_reprojection_error_px",
-                "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
+    "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
                 "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "mapping_num_threads"),
 }  # fmt: skip
 
@@ -239,7 +234,6 @@ def run(
         "unregistered": list(unregistered),
         "unreadable": unreadable,
         "counts": counts,
-        "merges": read_json_object(sfm_dir / MERGES_JSON)["merges"],
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
     }
     write_json(sfm_dir / "summary.json", summary)
@@ -303,9 +297,7 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
             for camera_id, params in colmap.self_calibrate(database, largest, conf.mapping_num_threads).items():
                 log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
                          ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
-    merged, merges = merge_overlapping(list(recs.values()), database, site.image_dir, sfm_dir / "merge", conf,
-                                       colmap.mapping_options(conf))  # fmt: skip
-    write_json(sfm_dir / MERGES_JSON, {"merges": merges})
-    for k, rec in enumerate(merged):
+    ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
+    for k, rec in enumerate(ordered_recs):
         write_submodel(rec, k, sfm_dir / str(k))
     shutil.rmtree(sfm_dir / "mapper", ignore_errors=True)
