@@ -28,6 +28,7 @@ from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
+from satsfm.geo.similarity import robust_sim3d
 from satsfm.io.jsonfile import write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
 from satsfm.sfm.submodel import Submodel, read_submodels
@@ -106,11 +107,7 @@ def robust_sim3_to_xy(src_xyz: np.ndarray, dst_xy: np.ndarray, threshold_m: floa
     The targets get 1 cm of seeded height jitter: the estimator returns None for exactly coplanar ones."""
     rng = np.random.default_rng(seed)
     dst = np.column_stack([dst_xy, CAMERA_HEIGHT_M + rng.normal(0.0, 0.01, len(dst_xy))])
-    options = pycolmap.RANSACOptions()
-    options.max_error = threshold_m
-    options.random_seed = seed
-    result = pycolmap.estimate_sim3d_robust(np.asarray(src_xyz, float), dst, options)
-    return None if result is None else result["tgt_from_src"].matrix()
+    return robust_sim3d(src_xyz, dst, threshold_m, seed)
 
 
 def _baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstruction], hyps: HypothesisSet,

@@ -34,6 +34,7 @@ import pycolmap
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.cvgl import CvglScore, score_predictions
 from satsfm.geo.enu import LocalEnu
+from satsfm.geo.similarity import robust_sim3d
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.io.submission import Prediction, read_predictions
@@ -65,11 +66,8 @@ def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping
         return None
     centres = np.array([c for c, _ in pairs])
     truth = np.array([frame.enu_from_lla(r.lat_deg, r.lon_deg, r.alt_m or 0.0) for _, r in pairs])
-    options = pycolmap.RANSACOptions()
-    options.max_error = SCALE_INLIER_M
-    options.random_seed = 0
-    result = pycolmap.estimate_sim3d_robust(centres, truth, options)
-    return None if result is None else float(result["tgt_from_src"].scale)
+    m = robust_sim3d(centres, truth, SCALE_INLIER_M)
+    return None if m is None else float(np.linalg.norm(m[:, 0]))
 
 
 def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:

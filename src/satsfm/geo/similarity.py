@@ -1,4 +1,4 @@
-"""Least-squares similarity transforms between point sets (Umeyama 1991)."""
+"""Similarity transforms between point sets: least squares (Umeyama 1991) and robust (pycolmap's LO-RANSAC)."""
 
 from __future__ import annotations
 
@@ -32,3 +32,15 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True)
     var_s = (a**2).sum() / len(src)
     scale = float((sig * d).sum() / var_s) if with_scale and var_s > 0 else 1.0
     return Similarity(scale, rotation, mu_d - scale * rotation @ mu_s)
+
+
+def robust_sim3d(src_xyz: np.ndarray, dst_xyz: np.ndarray, max_error: float, seed: int = 0) -> np.ndarray | None:
+    """pycolmap's LO-RANSAC similarity ``dst = s R src + t`` between 3-D point sets ``(N, 3)``, inliers
+    within ``max_error`` (in ``dst`` units), seeded: the 3x4 ``[s R | t]``, or None when it finds none."""
+    import pycolmap  # here, not at the top: the least-squares fit's users (consensus) stay numpy-only
+
+    options = pycolmap.RANSACOptions()
+    options.max_error = max_error
+    options.random_seed = seed
+    result = pycolmap.estimate_sim3d_robust(np.asarray(src_xyz, float), np.asarray(dst_xyz, float), options)
+    return None if result is None else result["tgt_from_src"].matrix()

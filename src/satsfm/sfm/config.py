@@ -64,7 +64,7 @@ class SfmConfig:
     facade (a PLANAR two-view geometry): its relative rotation came out 12 deg wrong, every later image
     followed (centre errors 10.5 m median after a similarity fit, up 177 deg off, reprojection 0.69 px
     against 0.21-0.27 px for the other submodels); at 8 deg it starts elsewhere and is right (0.21 m).
-    Lund (29 of 29) and the demo site map the same at 8 deg."""
+    Lund (29 of 29), campus (80 images) and large are unchanged; the demo's P90 moved 5.72 -> 5.73 m."""
     abs_pose_min_num_inliers: int = 12
     abs_pose_min_inlier_ratio: float = 0.15
     """Registration of a new image (COLMAP: 30 inliers at ratio 0.25): verified pairs already have >= 30
