@@ -1,27 +1,20 @@
 """Where each image's ground ends, from the SfM points it observes, against the renderer's ground."""
 
 import numpy as np
-import pytest
 
-from satsfm import sfm
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.sfm.ground import ground_rows_of_submodels
 from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene
 from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
 
 
-@pytest.fixture(scope="module")
-def walk_sfm(campus_walk, tmp_path_factory):
-    return sfm.run(campus_walk, tmp_path_factory.mktemp("walk-ground"), sfm.SfmConfig(num_neighbors=8))
-
-
-def test_facade_feet_bound_the_ground_from_above(campus_walk, walk_sfm):
+def test_facade_feet_bound_the_ground_from_above(campus_walk, walk_run):
     """Below the bound every column sees ground (facades stop there) and most of the ground lies below it."""
     record, conf = load_site_record(campus_walk)
     renderer = Renderer(make_scene(conf), GROUND_SUN)
     camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
-    rows_by_stem = ground_rows_of_submodels(walk_sfm.submodels)
-    assert set(rows_by_stem) == {im.name[:-4] for sub in walk_sfm.submodels for im in sub.images}
+    rows_by_stem = ground_rows_of_submodels(walk_run[0].submodels)
+    assert set(rows_by_stem) == {im.name[:-4] for sub in walk_run[0].submodels for im in sub.images}
     precision, recall, covered = [], [], []
     for stem, bound in rows_by_stem.items():
         im = record["images"][stem]

@@ -17,12 +17,6 @@ from satsfm.synthetic.generate import load_site_record
 from .conftest import centre_errors
 
 
-@pytest.fixture(scope="module")
-def walk_run(campus_walk, tmp_path_factory):
-    out = tmp_path_factory.mktemp("walk-run")
-    return sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8)), out
-
-
 def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
     """Every image registers; a weak view (67 inliers between two neighbours) may split the walk in two."""
     result, out = walk_run
