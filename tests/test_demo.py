@@ -50,11 +50,11 @@ def _check_renders_in_headless_chromium(page, screenshot):
 @pytest.mark.slow
 def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tmp_path, capsys):
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
-    with SfM's gravity and ground rows the matcher's top-1 is right for 42% of the views, and the
-    consensus turns the rest into sub-metre poses at metric scale. The last four views face the
+    with SfM's gravity and ground rows the matcher's top-1 is right for 52% of the views (median 0.88 m),
+    and the consensus turns the rest into sub-metre poses at metric scale. The last four views face the
     look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps the final
-    P90 near 6 m. Measured: +Fail.Det. 0.20 m / 0.64 deg (21 images), scale 0.994, P90 5.73 m (baseline
-    5.92 m), the same in every run measured."""
+    P90 near 6 m. Measured: +Robust 0.15 m, +Fail.Det. 0.15 m / 0.51 deg (27 images), scale 0.993, P90
+    5.79 m (baseline 6.55 m), the same in every run measured."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]
@@ -64,9 +64,9 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
           f"(baseline {ev['baseline']['p90_error_m']:.2f} m), within 5 m {ev['fraction_within_5m']:.2f} "
           f"(top-1 {ev['fraction_within_5m_ours']:.2f})")  # fmt: skip
     assert median["faildet"] <= 1.5 and heading["faildet"] <= 1.5
-    assert median["robust"] <= 1.5 and median["ours"] > 10.0  # the consensus, not the top-1, gets there
+    assert median["robust"] <= min(0.5, 0.5 * median["ours"])  # the consensus sharpens the right top-1s
     assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
-    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"] >= 0.35
+    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"] >= 0.45  # and places the rest
     assert ev["p90_error_m"] <= ev["baseline"]["p90_error_m"]
 
 

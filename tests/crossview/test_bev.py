@@ -8,6 +8,7 @@ from satsfm.crossview.bev import (
     BevGrid,
     excess_green,
     ground_to_bev,
+    highpass,
     horizon_rows,
     masked_ncc,
     overhead_to_bev,
@@ -105,3 +106,17 @@ def test_excess_green_separates_grass_from_paving_at_any_brightness():
     grass, paving = np.array([[[60, 140, 50]]], float), np.array([[[150, 140, 130]]], float)
     for gain in (0.5, 1.0, 1.6):
         assert excess_green(gain * grass)[0, 0] > 0.4 and abs(excess_green(gain * paving)[0, 0]) < 0.05
+
+
+def test_highpass_keeps_the_texture_and_ignores_what_the_mask_leaves_out():
+    """A bright step plus fine texture: the high-pass keeps the texture; with a mask on one side of the step,
+    the other side neither leaks in nor shows up (0 outside)."""
+    rng = np.random.default_rng(3)
+    fine = cv2.GaussianBlur(rng.standard_normal((200, 200)).astype(np.float32), (0, 0), 1.0)
+    image = fine + np.where(np.arange(200)[None, :] < 100, 0.0, 10.0).astype(np.float32)
+    mask = np.broadcast_to(np.arange(200)[None, :] < 100, image.shape)
+    kept = highpass(image, 8.0, mask)
+    assert np.all(kept[~mask] == 0.0)
+    inside = mask & (np.arange(200)[:, None] > 30) & (np.arange(200)[:, None] < 170)
+    assert np.corrcoef(kept[inside], fine[inside])[0, 1] > 0.9 and abs(kept[inside].mean()) < 0.05
+    assert np.abs(highpass(image, 8.0)[:, 90:110]).max() > 2.0  # unmasked, the step itself is texture

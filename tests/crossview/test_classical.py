@@ -21,24 +21,41 @@ K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
 GRASS_RGB, PAVING_RGB = np.array([60.0, 140.0, 50.0]), np.array([150.0, 140.0, 130.0])
 
 
-@pytest.fixture(scope="module")
-def plane(tmp_path_factory):
-    """Grass and paving in smooth random patches on [-40, 40]^2 m: RGB at 0.1 m for the camera, a 0.5 m
-    UTM ortho of it."""
+def _plane_site(root, blend, px_from_xy):
+    """A site of flat ground blending grass and paving by ``blend`` ((n, n) at 0.1 m, centred on the
+    origin): the RGB texture for the camera, a 0.5 m UTM ortho of it, the search area."""
     from tests.conftest import write_geotiff
 
-    root = tmp_path_factory.mktemp("plane")
-    rng = np.random.default_rng(5)
-    blend = cv2.GaussianBlur(rng.uniform(0, 1, (800, 800)).astype(np.float32), (0, 0), 15.0)
-    blend = np.clip((blend - blend.mean()) / (4 * blend.std()) + 0.5, 0, 1)[..., None]  # std 0.25
-    texture = (blend * GRASS_RGB + (1 - blend) * PAVING_RGB).astype(np.float32)
-    px_from_xy = np.array([[10.0, 0, 399.5], [0, -10.0, 399.5]])
-    ortho = cv2.resize(texture, (160, 160), interpolation=cv2.INTER_AREA).astype(np.uint8)
+    texture = (blend[..., None] * GRASS_RGB + (1 - blend[..., None]) * PAVING_RGB).astype(np.float32)
+    n = blend.shape[0] // 5
+    ortho = cv2.resize(texture, (n, n), interpolation=cv2.INTER_AREA).astype(np.uint8)
     write_geotiff(root / "maxar" / "r.tif", np.moveaxis(ortho, -1, 0), crs="EPSG:32618",
-                  origin_xy=(336000.0, 4336040.0), pixel_size=0.5)  # fmt: skip
+                  origin_xy=(336000.0, 4336000.0 + n / 4), pixel_size=0.5)  # fmt: skip
     raster = GeoRaster(root / "maxar" / "r.tif")
     frame = site_frame([raster])
     return root, texture, px_from_xy, SearchArea(root, frame, (raster,), tuple(tile_raster(raster, 0, frame)))
+
+
+@pytest.fixture(scope="module")
+def plane(tmp_path_factory):
+    """Grass and paving in smooth random patches on [-40, 40]^2 m."""
+    rng = np.random.default_rng(5)
+    blend = cv2.GaussianBlur(rng.uniform(0, 1, (800, 800)).astype(np.float32), (0, 0), 15.0)
+    blend = np.clip((blend - blend.mean()) / (4 * blend.std()) + 0.5, 0, 1)  # std 0.25
+    return _plane_site(tmp_path_factory.mktemp("plane"), blend, np.array([[10.0, 0, 399.5], [0, -10.0, 399.5]]))
+
+
+@pytest.fixture(scope="module")
+def repeated_plane(tmp_path_factory):
+    """[-80, 80]^2 m of paths every 20 m one way and 20 m apart the other (every place has look-alikes at
+    20 m steps), and over them a faint texture (std 0.06 of the blend) that tells them apart."""
+    rng = np.random.default_rng(7)
+    d = (np.arange(1600) + 0.5) * 0.1 - 80.0
+    paths = (np.sin(2 * np.pi * d / 20.0)[None, :] > 0) | (np.sin(2 * np.pi * d / 20.0)[:, None] > 0.6)
+    texture = cv2.GaussianBlur(rng.standard_normal((1600, 1600)).astype(np.float32), (0, 0), 6.0)
+    blend = cv2.GaussianBlur(paths.astype(np.float32), (0, 0), 3.0) * 0.6 + 0.2 + 0.06 * texture / texture.std()
+    root = tmp_path_factory.mktemp("repeated")
+    return _plane_site(root, np.clip(blend, 0, 1), np.array([[10.0, 0, 799.5], [0, -10.0, 799.5]]))
 
 
 def _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
@@ -47,7 +64,8 @@ def _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
     rgb = _ground_image(texture, px_from_xy, (x_m, y_m), heading_deg, pitch_deg, 0.0, 1.6, K, (640, 480))
     path = tmp_path / "g.png"
     cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
-    lat, lon = area.rasters[0].lat_lon_from_pixel(80 + x_m / 0.5, 80 - y_m / 0.5)
+    raster = area.rasters[0]
+    lat, lon = raster.lat_lon_from_pixel(raster.width / 2 + x_m / 0.5, raster.height / 2 - y_m / 0.5)
     east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
     return path, east, north, lat, lon
 
@@ -72,6 +90,26 @@ def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, h
     assert result.pitch_deg == pitch_deg  # the pitch search picks the right candidate
     assert top.score > 0.95  # one hypothesis: the 80 m raster has no second place 10 m away
     assert result.status == "ok"
+
+
+@pytest.mark.parametrize(("x_m", "y_m", "heading_deg"), [(3.0, -2.0, 80.0), (12.0, 20.0, 35.0)])
+def test_the_highpass_channel_tells_a_repeated_layout_apart(repeated_plane, tmp_path, x_m, y_m, heading_deg):
+    """Where the paths repeat, the layout alone leaves the right place barely ahead of its look-alikes;
+    correlating the texture too (the high-pass channel, the default) doubles the lead. Measured: lead
+    (top-1 confidence) 0.046 -> 0.089 and 0.030 -> 0.070."""
+    area = repeated_plane[-1]
+    path, east, north, _, _ = _photo(repeated_plane, tmp_path, x_m, y_m, heading_deg, -8.0)
+    query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))
+    confidence = {}
+    for sigma_m in (None, 2.5):
+        result = make_backend("classical", top_k=3, pitch_candidates_deg=(-8.0,),
+                              highpass_sigma_m=sigma_m).localize(query, area)  # fmt: skip
+        top = result.hypotheses[0]
+        assert np.hypot(top.east_m - east, top.north_m - north) < 0.5
+        assert min(np.hypot(h.east_m - east, h.north_m - north) for h in result.hypotheses[1:]) > 10.0
+        confidence[sigma_m] = result.confidence
+    print(f"lead of the right place: layout only {confidence[None]:.3f}, with the texture {confidence[2.5]:.3f}")
+    assert confidence[2.5] >= 1.8 * confidence[None]
 
 
 def test_unreadable_image_gets_a_flagged_fallback(plane, tmp_path):

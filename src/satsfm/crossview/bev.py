@@ -161,6 +161,17 @@ def excess_green(image_rgb: np.ndarray) -> np.ndarray:
     return (2.0 * g - r - b) / (r + g + b + 1.0)
 
 
+def highpass(image: np.ndarray, sigma_px: float, mask: np.ndarray | None = None) -> np.ndarray:
+    """``image`` (float, (H, W)) less its Gaussian blur of ``sigma_px``: the texture without the layout.
+    With a bool ``mask``, the blur is normalised over the cells where it holds (cells outside give 0)."""
+    image = image.astype(np.float32)
+    if mask is None:
+        return image - cv2.GaussianBlur(image, (0, 0), sigma_px)
+    m = mask.astype(np.float32)
+    blurred = cv2.GaussianBlur(image * m, (0, 0), sigma_px) / np.maximum(cv2.GaussianBlur(m, (0, 0), sigma_px), 1e-3)
+    return np.where(mask, image - blurred, 0.0).astype(np.float32)
+
+
 def masked_ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     """Normalized cross-correlation of two equally shaped gray images over the cells where ``mask`` holds."""
     x, y = a[mask].astype(np.float64), b[mask].astype(np.float64)

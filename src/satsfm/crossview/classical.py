@@ -8,11 +8,18 @@ Per image (crossview_methods.md sections 2d and 6.3):
    in the columns where SfM saw facades meet the ground, below them instead: ``satsfm.sfm.ground``).
    The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
    keeps its contrast across the sun and colour change between ground photo and ortho, where gray
-   levels do not), or gray levels.
+   levels do not), or gray levels. A second channel is its high-pass (less a Gaussian blur of
+   ``highpass_sigma_m``, 2.5 m; in the BEV normalised over the mask): the layout of lawns and paths
+   repeats from block to block, the texture on it does not. The score is the mean of the two channels'
+   NCCs. On four 40-image campus-like sites (campus seeds 0-2, degraded step 4), top-1 within 5 m went
+   from 69 to 77 of 160 images and the best of the top 5 from 101 to 108 (the high-pass alone: 71 and
+   105; on the demo site sigma 2-3 m alike, 1 and 5 m worse), for a third more time (1.9-2.0 s per
+   image on one core against a 420 m area with SfM's pitch, from 1.5 s; ``benchmarks/crossview_bench.py``).
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
-   correlated with the satellite over all translations by FFT (masked NCC, Padfield 2012): with the
-   template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) / sqrt(((S^2 * M)(t) -
-   (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster and resolution.
+   each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
+   2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
+   sqrt(((S^2 * M)(t) - (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster
+   and resolution.
 3. Coarse retrieval: the sweep at a reduced resolution over the whole raster, each 70 m cell ranked by
    its best NCC; the top-K cells with distinct peaks go on.
 4. Fine: in each retrieved cell, at full resolution, the heading around the coarse one, then the pitch,
@@ -24,6 +31,7 @@ Score: the peak NCC. Confidence of the top-1: how far it stands above the best p
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import cv2
@@ -31,7 +39,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from satsfm.crossview.backends import Query, SearchArea, register
-from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev, with_ground_rows
+from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev, highpass, with_ground_rows
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
@@ -42,47 +50,61 @@ FEATURES = ("exg", "gray")
 
 @dataclass(frozen=True)
 class _Spectra:
-    """An overhead image padded by the template radius (reflected), with the FFTs of it and its square."""
+    """An overhead feature image ``(C, H, W)`` padded by the template radius (reflected), with the FFTs of
+    its channels and then of their squares, ``(2C, rows, cols // 2 + 1)``."""
 
-    image: np.ndarray  # padded
+    image: np.ndarray  # padded, (C, H + 2 pad, W + 2 pad)
     pad: int
     shape_fft: tuple[int, int]
-    f_s: np.ndarray
-    f_s2: np.ndarray
+    f_s_s2: np.ndarray
 
     @classmethod
     def of(cls, image: np.ndarray, pad: int) -> _Spectra:
-        g = cv2.copyMakeBorder(image.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_REFLECT)
-        g -= g.mean()  # NCC ignores an offset, and float32 sums of squares keep their digits without it
-        size = 2 * pad + 1
-        shape = (sfft.next_fast_len(g.shape[0] + size, real=True), sfft.next_fast_len(g.shape[1] + size, real=True))
-        return cls(g, pad, shape, sfft.rfft2(g, shape), sfft.rfft2(g * g, shape))
+        g = np.pad(image.astype(np.float32), ((0, 0), (pad, pad), (pad, pad)), mode="symmetric")
+        g -= g.mean(axis=(1, 2), keepdims=True)  # NCC ignores an offset; float32 sums of squares keep their digits
+        # Circular correlation of this size wraps only the outputs of templates reaching past its end onto
+        # those reaching past its start: neither is kept (``ncc``), so no room for the template is added.
+        shape = (sfft.next_fast_len(g.shape[1], real=True), sfft.next_fast_len(g.shape[2], real=True))
+        return cls(g, pad, shape, sfft.rfft2(np.concatenate([g, g * g]), shape))
 
     def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Masked NCC with the template centred on every pixel of the unpadded image ``(H, W)``."""
-        h, w = self.image.shape[0] - 2 * self.pad, self.image.shape[1] - 2 * self.pad
+        """Masked NCC, the mean over the channels, with the template ``(C, 2r+1, 2r+1)`` centred on every
+        pixel of the unpadded image ``(H, W)``."""
+        h, w = self.image.shape[1] - 2 * self.pad, self.image.shape[2] - 2 * self.pad
         m = mask.astype(np.float32)
         n = float(m.sum())
-        t = np.where(mask, template - (template * m).sum() / max(n, 1.0), 0.0).astype(np.float32)
-        energy = float(np.square(t, dtype=np.float64).sum())
-        if n < 50 or energy <= 0:
+        mean = (template * m).sum(axis=(1, 2), keepdims=True) / max(n, 1.0)
+        t = np.where(mask, template - mean, 0.0)
+        energy = np.square(t, dtype=np.float64).sum(axis=(1, 2), keepdims=True)
+        if n < 50 or not np.all(energy > 0):
             return np.full((h, w), -1.0)
-        size = template.shape[0]
+        t = (t / np.sqrt(energy)).astype(np.float32)  # unit energy
+        size = template.shape[1]
         rows, cols = self.shape_fft
         out_rows, out_cols = slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w)
 
         def spectrum(kernel: np.ndarray) -> np.ndarray:
             """rfft2 zero-padded to the FFT shape, its first pass over the kernel's own rows only."""
-            return sfft.fft(sfft.rfft(kernel[::-1, ::-1], cols, axis=1), rows, axis=0)  # flipped: correlation
+            return sfft.fft(sfft.rfft(kernel[..., ::-1, ::-1], cols, axis=-1), rows, axis=-2)  # flipped: correlation
 
         def correlation(product: np.ndarray) -> np.ndarray:
             """irfft2 cropped to the output, its last pass over the output rows only."""
-            return sfft.irfft(sfft.ifft(product, axis=0)[out_rows], cols, axis=1)[:, out_cols]
+            return sfft.irfft(sfft.ifft(product, axis=-2)[..., out_rows, :], cols, axis=-1)[..., out_cols]
 
+        channels = len(t)
         f_t, f_m = spectrum(t), spectrum(m)
-        st, sm, s2m = correlation(self.f_s * f_t), correlation(self.f_s * f_m), correlation(self.f_s2 * f_m)
-        var = np.maximum(s2m - sm * sm / n, 1e-3 * n)
-        return st / np.sqrt(var * energy)
+        st = correlation(self.f_s_s2[:channels] * f_t)
+        sm, var = np.split(correlation(self.f_s_s2 * f_m), 2)
+        var -= np.square(sm) / n
+        st /= np.sqrt(np.maximum(var, 1e-3 * n, out=var), out=var)
+        return st.mean(axis=0)
+
+
+def _channels(feature: np.ndarray, highpass_sigma_px: float | None, mask: np.ndarray | None = None) -> np.ndarray:
+    """What is correlated, ``(C, H, W)``: the feature, and with a ``highpass_sigma_px`` its high-pass too."""
+    if highpass_sigma_px is None:
+        return feature[None]
+    return np.stack([feature, highpass(feature, highpass_sigma_px, mask)])
 
 
 @dataclass(frozen=True)
@@ -139,8 +161,8 @@ class _Peak:
 @dataclass
 class _View:
     """One ground image as the matcher sees it: its feature image, intrinsics, roll, camera height, and
-    its BEVs with their ground masks, each (pitch, grid) computed once: the coarse sweep and every fine
-    refinement ask for the same few pitches."""
+    its BEVs (channels as ``_channels``) with their ground masks, each (pitch, grid) computed once: the
+    coarse sweep and every fine refinement ask for the same few pitches."""
 
     image_bgr: np.ndarray
     feature: np.ndarray
@@ -148,6 +170,7 @@ class _View:
     roll_deg: float
     camera_height_m: float
     ground_rows_px: np.ndarray | None
+    highpass_sigma_m: float | None
     _grounds: dict[float, np.ndarray] = field(default_factory=dict)
     _bevs: dict[tuple[float, BevGrid], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
@@ -163,7 +186,9 @@ class _View:
             args = (self.K, pitch_deg, self.roll_deg, self.camera_height_m, grid)
             bev, inside = ground_to_bev(self.feature, *args)
             on_ground, _ = ground_to_bev(self._grounds[pitch_deg].astype(np.float32), *args)
-            self._bevs[key] = (bev, inside & (on_ground > 0.5))
+            valid = inside & (on_ground > 0.5)
+            sigma_px = None if self.highpass_sigma_m is None else self.highpass_sigma_m / grid.resolution_m
+            self._bevs[key] = (_channels(bev, sigma_px, valid), valid)
         return self._bevs[key]
 
 
@@ -177,15 +202,17 @@ class ClassicalBackend:
                  default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
                  fine_radius_m: float = 4.0, feature: str = "exg",
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
-                 refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5)) -> None:  # fmt: skip
+                 refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5),
+                 highpass_sigma_m: float | None = 2.5) -> None:  # fmt: skip
         """``seed`` is taken for the common backend interface; this matcher draws nothing at random.
-        ``feature``: what is correlated, ``exg`` (excess green) or ``gray``. The far ground shifts with
+        ``feature``: what is correlated, ``exg`` (excess green) or ``gray``, and with ``highpass_sigma_m``
+        (``None``: off) its high-pass as a second channel (module docstring). The far ground shifts with
         the pitch (0.5 deg moves the 30 m row by 7 m), so the coarse sweep tries the SfM pitch plus each of
         ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
         ``refine_pitch_offsets_deg``."""
         if feature not in FEATURES:
             raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
-        self.feature = feature
+        self.feature, self.highpass_sigma_m = feature, highpass_sigma_m
         self.gravity_pitch_offsets_deg = tuple(gravity_pitch_offsets_deg)
         self.refine_pitch_offsets_deg = tuple(refine_pitch_offsets_deg)
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
@@ -207,8 +234,10 @@ class ClassicalBackend:
             if abs(scale - 1.0) > 1e-6:
                 feature = cv2.resize(feature, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             px_from_enu = _affine_px_from_enu(raster, area, scale)
-            self._satellites[key] = _Satellite(_Spectra.of(feature, self._radius_px(resolution_m)), px_from_enu,
-                                               cv2.invertAffineTransform(px_from_enu), scale, resolution_m)  # fmt: skip
+            sigma_px = None if self.highpass_sigma_m is None else self.highpass_sigma_m / resolution_m
+            spectra = _Spectra.of(_channels(feature, sigma_px), self._radius_px(resolution_m))
+            enu_from_px = cv2.invertAffineTransform(px_from_enu)
+            self._satellites[key] = _Satellite(spectra, px_from_enu, enu_from_px, scale, resolution_m)
         return self._satellites[key]
 
     def _feature(self, image_rgb: np.ndarray) -> np.ndarray:
@@ -228,7 +257,7 @@ class ClassicalBackend:
         forward = np.sin(h) * east + np.cos(h) * north
         col = ((right + self.half_width_m) / resolution_m - 0.5).astype(np.float32)
         row = ((self.far_m - forward) / resolution_m - 0.5).astype(np.float32)
-        t = cv2.remap(bev, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        t = np.stack([cv2.remap(b, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) for b in bev])
         # a template cell counts only when all four BEV cells it interpolates are valid
         m = cv2.remap(mask.astype(np.float32), col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.999
         return t, m
@@ -239,15 +268,14 @@ class ClassicalBackend:
 
     def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float):
         """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it."""
-        best = best_h = best_b = None
-        for b, (bev, mask) in enumerate(bevs):
-            for heading in headings:
-                ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
-                if best is None:
-                    best, best_h, best_b = np.full_like(ncc, -np.inf), np.zeros_like(ncc), np.zeros(ncc.shape, int)
-                better = ncc > best
-                best[better], best_h[better], best_b[better] = ncc[better], heading, b
-        return best, best_h, best_b
+        best = which = None
+        for k, ((bev, mask), heading) in enumerate(itertools.product(bevs, headings)):
+            ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
+            if best is None:
+                best, which = np.full_like(ncc, -np.inf), np.zeros(ncc.shape, np.int32)
+            which[ncc > best] = k
+            np.maximum(best, ncc, out=best)
+        return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
 
     def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float]) -> list[_Peak]:
         """Each cell's best placement at the coarse resolution, best first, one per distinct place."""
@@ -294,11 +322,11 @@ class ClassicalBackend:
         col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
         half = int(np.ceil((self.fine_radius_m + self.coarse_resolution_m) / res))
         pad = sat.spectra.pad
-        full = sat.spectra.image[pad:-pad, pad:-pad]
+        full = sat.spectra.image[:, pad:-pad, pad:-pad]
         r0, c0 = max(0, int(round(row)) - half), max(0, int(round(col)) - half)
-        r1, c1 = min(full.shape[0], int(round(row)) + half + 1), min(full.shape[1], int(round(col)) + half + 1)
+        r1, c1 = min(full.shape[1], int(round(row)) + half + 1), min(full.shape[2], int(round(col)) + half + 1)
         radius = self._radius_px(res)
-        crop = full[max(0, r0 - radius) : r1 + radius, max(0, c0 - radius) : c1 + radius]
+        crop = full[:, max(0, r0 - radius) : r1 + radius, max(0, c0 - radius) : c1 + radius]
         spectra = _Spectra.of(crop, radius)
         off_r, off_c = max(0, r0 - radius), max(0, c0 - radius)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
@@ -348,7 +376,7 @@ class ClassicalBackend:
             ground_rows = None
             notes.append("SfM ground rows of another image width: ignored")
         feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-        view = _View(image, feature, K, roll, self.camera_height_m, ground_rows)
+        view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
         coarse = self._coarse_peaks(area, view, pitches)[: self.top_k]
         fine = sorted((self._refine(area, view, p) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
