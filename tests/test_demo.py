@@ -50,11 +50,11 @@ def _check_renders_in_headless_chromium(page, screenshot):
 @pytest.mark.slow
 def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tmp_path, capsys):
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
-    with SfM's gravity and ground rows the matcher's top-1 is right for 52% of the views (median 0.88 m),
+    with SfM's gravity and ground rows the matcher's top-1 is right for 55% of the views (median 0.85 m),
     and the consensus turns the rest into sub-metre poses at metric scale. The last four views face the
     look-alike building and SfM folds them onto its twin (about 52 m, 179 deg off), which keeps the final
-    P90 near 6 m. Measured: +Robust 0.15 m, +Fail.Det. 0.15 m / 0.51 deg (27 images), scale 0.993, P90
-    5.79 m (baseline 6.55 m), the same in every run measured."""
+    P90 near 6 m. Measured: +Robust 0.17 m, +Fail.Det. 0.15 m / 0.15 deg (26 images), scale 0.995, P90
+    5.71 m (baseline 6.71 m), the same in every run measured."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]

@@ -96,7 +96,7 @@ def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, h
 def test_the_highpass_channel_tells_a_repeated_layout_apart(repeated_plane, tmp_path, x_m, y_m, heading_deg):
     """Where the paths repeat, the layout alone leaves the right place barely ahead of its look-alikes;
     correlating the texture too (the high-pass channel, the default) doubles the lead. Measured: lead
-    (top-1 confidence) 0.046 -> 0.089 and 0.030 -> 0.070."""
+    (top-1 confidence) 0.036 -> 0.073 and 0.037 -> 0.083."""
     area = repeated_plane[-1]
     path, east, north, _, _ = _photo(repeated_plane, tmp_path, x_m, y_m, heading_deg, -8.0)
     query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))

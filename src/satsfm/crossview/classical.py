@@ -11,10 +11,14 @@ Per image (crossview_methods.md sections 2d and 6.3):
    levels do not), or gray levels. A second channel is its high-pass (less a Gaussian blur of
    ``highpass_sigma_m``, 2.5 m; in the BEV normalised over the mask): the layout of lawns and paths
    repeats from block to block, the texture on it does not. The score is the mean of the two channels'
-   NCCs. On four 40-image campus-like sites (campus seeds 0-2, degraded step 4), top-1 within 5 m went
-   from 69 to 77 of 160 images and the best of the top 5 from 101 to 108 (the high-pass alone: 71 and
-   105; on the demo site sigma 2-3 m alike, 1 and 5 m worse), for a third more time (1.9-2.0 s per
-   image on one core against a 420 m area with SfM's pitch, from 1.5 s; ``benchmarks/crossview_bench.py``).
+   NCCs. The BEV reaches 40 m ahead: farther ground is coarse in the image but holds what tells one
+   block from the next. Measured with SfM gravity and ground rows, top-1 within 5 m / best of the top 5
+   within 5 m: on four 40-image sites (campus seeds 0-2, degraded step 4) out to 30 m, 69 / 101 of 160
+   with the feature alone, 77 / 108 with its high-pass too (71 / 105 with the high-pass alone; on the
+   demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
+   channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
+   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 2.3 s,
+   from 1.5 s with the feature alone out to 30 m.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -197,7 +201,7 @@ class ClassicalBackend:
     name = NAME
 
     def __init__(self, *, top_k: int = 5, seed: int = 0, camera_height_m: float = 1.6, near_m: float = 3.0,
-                 far_m: float = 30.0, half_width_m: float = 22.0, coarse_resolution_m: float = 1.0,
+                 far_m: float = 40.0, half_width_m: float = 30.0, coarse_resolution_m: float = 1.0,
                  heading_step_deg: float = 5.0, pitch_candidates_deg: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0),
                  default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
                  fine_radius_m: float = 4.0, feature: str = "exg",
@@ -207,9 +211,11 @@ class ClassicalBackend:
         """``seed`` is taken for the common backend interface; this matcher draws nothing at random.
         ``feature``: what is correlated, ``exg`` (excess green) or ``gray``, and with ``highpass_sigma_m``
         (``None``: off) its high-pass as a second channel (module docstring). The far ground shifts with
-        the pitch (0.5 deg moves the 30 m row by 7 m), so the coarse sweep tries the SfM pitch plus each of
+        the pitch (0.5 deg moves the 40 m row by 7-11 m), so the coarse sweep tries the SfM pitch plus each of
         ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
-        ``refine_pitch_offsets_deg``."""
+        ``refine_pitch_offsets_deg``. (The SfM pitch alone in the coarse sweep, a third of its time, gave
+        the same 131 / 160 on the six sites of the module docstring, but 7 / 10 against 12 / 16 on
+        degraded step 4, whose SfM is the poorest.)"""
         if feature not in FEATURES:
             raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
         self.feature, self.highpass_sigma_m = feature, highpass_sigma_m
