@@ -17,8 +17,8 @@ Per image (crossview_methods.md sections 2d and 6.3):
    with the feature alone, 77 / 108 with its high-pass too (71 / 105 with the high-pass alone; on the
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
-   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 2.3 s,
-   from 1.5 s with the feature alone out to 30 m.
+   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 2.1-2.3 s,
+   from 1.4-1.5 s with the feature alone out to 30 m.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -54,8 +54,9 @@ FEATURES = ("exg", "gray")
 
 @dataclass(frozen=True)
 class _Spectra:
-    """An overhead feature image ``(C, H, W)`` padded by the template radius (reflected), with the FFTs of
-    its channels and then of their squares, ``(2C, rows, cols // 2 + 1)``."""
+    """An overhead feature image ``(C, H, W)`` with ``pad`` cells (the template radius) of context around
+    it (reflected past a raster's edges), and the FFTs of its channels and then of their squares,
+    ``(2C, rows, cols // 2 + 1)``."""
 
     image: np.ndarray  # padded, (C, H + 2 pad, W + 2 pad)
     pad: int
@@ -64,7 +65,12 @@ class _Spectra:
 
     @classmethod
     def of(cls, image: np.ndarray, pad: int) -> _Spectra:
-        g = np.pad(image.astype(np.float32), ((0, 0), (pad, pad), (pad, pad)), mode="symmetric")
+        return cls.of_padded(np.pad(image, ((0, 0), (pad, pad), (pad, pad)), mode="symmetric"), pad)
+
+    @classmethod
+    def of_padded(cls, padded: np.ndarray, pad: int) -> _Spectra:
+        """From an image that carries ``pad`` cells of context on each side already (a crop of a padded one)."""
+        g = np.array(padded, np.float32)
         g -= g.mean(axis=(1, 2), keepdims=True)  # NCC ignores an offset; float32 sums of squares keep their digits
         # Circular correlation of this size wraps only the outputs of templates reaching past its end onto
         # those reaching past its start: neither is kept (``ncc``), so no room for the template is added.
@@ -327,14 +333,14 @@ class ClassicalBackend:
         res = sat.resolution_m
         col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
         half = int(np.ceil((self.fine_radius_m + self.coarse_resolution_m) / res))
-        pad = sat.spectra.pad
-        full = sat.spectra.image[:, pad:-pad, pad:-pad]
+        pad = sat.spectra.pad  # the template radius
+        rows, cols = sat.spectra.image.shape[1] - 2 * pad, sat.spectra.image.shape[2] - 2 * pad
         r0, c0 = max(0, int(round(row)) - half), max(0, int(round(col)) - half)
-        r1, c1 = min(full.shape[1], int(round(row)) + half + 1), min(full.shape[2], int(round(col)) + half + 1)
-        radius = self._radius_px(res)
-        crop = full[:, max(0, r0 - radius) : r1 + radius, max(0, c0 - radius) : c1 + radius]
-        spectra = _Spectra.of(crop, radius)
-        off_r, off_c = max(0, r0 - radius), max(0, c0 - radius)
+        r1, c1 = min(rows, int(round(row)) + half + 1), min(cols, int(round(col)) + half + 1)
+        # the window and one cell around it (for the sub-pixel parabola), with the padded context of each
+        off_r, off_c = max(0, r0 - 1), max(0, c0 - 1)
+        end_r, end_c = min(rows, r1 + 1), min(cols, c1 + 1)
+        spectra = _Spectra.of_padded(sat.spectra.image[:, off_r : end_r + 2 * pad, off_c : end_c + 2 * pad], pad)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
         pitch = peak.pitch_deg
         span = self.heading_step_deg
