@@ -112,6 +112,14 @@ def test_submission_and_resume(sim_site, tmp_path):
     again = run(root, tmp_path, conf)
     assert path.stat().st_mtime_ns == mtime and len(again.images) == N_IMAGES
     assert read_hypotheses(path).frame == again.frame
+    # hypotheses made with another default (an older version's) are made anew, not reused
+    config = tmp_path / "crossview" / "config.json"
+    settings = json.loads(config.read_text())
+    assert settings["backend"]["sigma_m"] == 3.0 and settings["backend"]["top_k"] == 5
+    settings["backend"]["sigma_m"] = 2.0
+    config.write_text(json.dumps(settings))
+    run(root, tmp_path, conf)
+    assert path.stat().st_mtime_ns != mtime and json.loads(config.read_text())["backend"]["sigma_m"] == 3.0
 
 
 def test_bad_input(sim_site, tmp_path, capsys):

@@ -2,7 +2,8 @@
 
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
-``OUT/crossview/config.json``. A rerun with the same settings reuses the finished hypotheses.
+``OUT/crossview/config.json``. A rerun with the same settings (the backend's defaults included) reuses the
+finished hypotheses.
 Given SfM submodels already built, each registered image's pitch and roll come from its submodel's
 gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the backend's own search, and where its
 ground ends from the points it observes (``sfm.ground.ground_rows_of_submodels``).
@@ -11,6 +12,7 @@ ground ends from the points it observes (``sfm.ground.ground_rows_of_submodels``
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import time
 from collections.abc import Sequence
@@ -89,14 +91,17 @@ def run(
     ground_digest = hashlib.sha1()
     for stem, rows in sorted(ground_rows.items()):
         ground_digest.update(stem.encode() + rows.tobytes())
-    settings = {"site": str(site.root.resolve()), "crossview": conf.to_dict(),
-                "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())},
-                "ground_rows_sha1": ground_digest.hexdigest()}  # fmt: skip
+    backend = make_backend(conf.backend, top_k=conf.top_k, seed=conf.seed, **conf.backend_settings)
+    # every setting the backend runs with, its defaults too (hypotheses of another version are not reused),
+    # as JSON reads it back (tuples as lists)
+    settings = json.loads(json.dumps({
+        "site": str(site.root.resolve()), "crossview": conf.to_dict(), "backend": backend_settings(backend),
+        "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())},
+        "ground_rows_sha1": ground_digest.hexdigest()}))  # fmt: skip
     config_path = cv_dir / "config.json"
     if hyp_path.exists() and config_path.exists() and read_json_object(config_path) == settings:
         log.info("crossview: reusing %s", hyp_path)
         return read_hypotheses(hyp_path)
-    backend = make_backend(conf.backend, top_k=conf.top_k, seed=conf.seed, **conf.backend_settings)
     area = search_area(site, conf)
     _check_coverage(site, area)
     started = time.perf_counter()
