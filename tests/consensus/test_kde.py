@@ -81,8 +81,8 @@ def test_recovers_the_similarity_through_40_percent_outliers():
 def _baseline_errors(q, hyps, true_p, rng):
     """The top-1 baseline of `satsfm align`: pycolmap's robust Sim3 of the centres to the top-1 positions."""
     src = np.column_stack([q, rng.normal(0, 0.01, len(q))])  # levelled centres with SfM's 1 cm of height noise
-    m = robust_sim3_to_xy(src, hyps.east_north_m[:, 0], threshold_m=15.0)
-    return np.linalg.norm((src @ m[:, :3].T + m[:, 3])[:, :2] - true_p, axis=1)
+    enu_from_level = robust_sim3_to_xy(src, hyps.east_north_m[:, 0], threshold_m=15.0)
+    return np.linalg.norm(enu_from_level.apply(src)[:, :2] - true_p, axis=1)
 
 
 def test_consensus_picks_the_true_place_over_a_coherent_look_alike():

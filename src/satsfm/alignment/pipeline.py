@@ -28,7 +28,7 @@ from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
-from satsfm.geo.similarity import robust_sim3d
+from satsfm.geo.similarity import Similarity, robust_sim3d
 from satsfm.io.jsonfile import write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
 from satsfm.sfm.submodel import Submodel, read_submodels
@@ -100,9 +100,9 @@ def _fallback(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
                      f"crossview-fallback: {reason}", None, None)  # fmt: skip
 
 
-def robust_sim3_to_xy(src_xyz: np.ndarray, dst_xy: np.ndarray, threshold_m: float, seed: int = 0) -> np.ndarray | None:
+def robust_sim3_to_xy(src_xyz: np.ndarray, dst_xy: np.ndarray, threshold_m: float, seed: int = 0) -> Similarity | None:
     """pycolmap's LO-RANSAC Sim3 (the estimator behind its alignment to locations) from 3-D points to
-    horizontal targets put at the camera height: the 3x4 ``[s R | t]``, or None when it finds none.
+    horizontal targets put at the camera height, or None when it finds none.
 
     The targets get 1 cm of seeded height jitter: the estimator returns None for exactly coplanar ones."""
     rng = np.random.default_rng(seed)
@@ -124,11 +124,11 @@ def _baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstr
         centres = np.array([im.projection_center() for im in images])
         targets = np.array([[hyps.images[Path(n).stem].top.east_m, hyps.images[Path(n).stem].top.north_m]
                             for n in names])  # fmt: skip
-        m = robust_sim3_to_xy(centres, targets, threshold_m)
-        if m is None:
+        enu_from_model = robust_sim3_to_xy(centres, targets, threshold_m)
+        if enu_from_model is None:
             continue
-        scale = float(np.linalg.norm(m[:, 0]))
-        part = PlacedPart(rec, frozenset(names), scale, m[:, :3] / scale, m[:, 3])
+        part = PlacedPart(rec, frozenset(names), enu_from_model.scale, enu_from_model.rotation,
+                          enu_from_model.translation)  # fmt: skip
         for name, image in zip(names, images, strict=True):
             centre, cam_from_enu = part.place(image)
             poses[Path(name).stem] = ImagePose(Path(name).stem, float(centre[0]), float(centre[1]), float(centre[2]),

@@ -66,8 +66,8 @@ def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping
         return None
     centres = np.array([c for c, _ in pairs])
     truth = np.array([frame.enu_from_lla(r.lat_deg, r.lon_deg, r.alt_m or 0.0) for _, r in pairs])
-    m = robust_sim3d(centres, truth, SCALE_INLIER_M)
-    return None if m is None else float(np.linalg.norm(m[:, 0]))
+    truth_from_model = robust_sim3d(centres, truth, SCALE_INLIER_M)
+    return None if truth_from_model is None else truth_from_model.scale
 
 
 def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:

@@ -34,13 +34,16 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True)
     return Similarity(scale, rotation, mu_d - scale * rotation @ mu_s)
 
 
-def robust_sim3d(src_xyz: np.ndarray, dst_xyz: np.ndarray, max_error: float, seed: int = 0) -> np.ndarray | None:
+def robust_sim3d(src_xyz: np.ndarray, dst_xyz: np.ndarray, max_error: float, seed: int = 0) -> Similarity | None:
     """pycolmap's LO-RANSAC similarity ``dst = s R src + t`` between 3-D point sets ``(N, 3)``, inliers
-    within ``max_error`` (in ``dst`` units), seeded: the 3x4 ``[s R | t]``, or None when it finds none."""
+    within ``max_error`` (in ``dst`` units), seeded; None when it finds none."""
     import pycolmap  # here, not at the top: the least-squares fit's users (consensus) stay numpy-only
 
     options = pycolmap.RANSACOptions()
     options.max_error = max_error
     options.random_seed = seed
     result = pycolmap.estimate_sim3d_robust(np.asarray(src_xyz, float), np.asarray(dst_xyz, float), options)
-    return None if result is None else result["tgt_from_src"].matrix()
+    if result is None:
+        return None
+    tgt_from_src = result["tgt_from_src"]
+    return Similarity(float(tgt_from_src.scale), tgt_from_src.rotation.matrix(), np.asarray(tgt_from_src.translation))
