@@ -110,11 +110,13 @@ class _Spectra:
         return st.mean(axis=0)
 
 
-def _channels(feature: np.ndarray, highpass_sigma_px: float | None, mask: np.ndarray | None = None) -> np.ndarray:
-    """What is correlated, ``(C, H, W)``: the feature, and with a ``highpass_sigma_px`` its high-pass too."""
-    if highpass_sigma_px is None:
+def _channels(feature: np.ndarray, highpass_sigma_m: float | None, resolution_m: float,
+              mask: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """What is correlated, ``(C, H, W)``: the feature (on a grid of ``resolution_m``), and with a
+    ``highpass_sigma_m`` its high-pass too."""
+    if highpass_sigma_m is None:
         return feature[None]
-    return np.stack([feature, highpass(feature, highpass_sigma_px, mask)])
+    return np.stack([feature, highpass(feature, highpass_sigma_m / resolution_m, mask)])
 
 
 @dataclass(frozen=True)
@@ -197,8 +199,7 @@ class _View:
             bev, inside = ground_to_bev(self.feature, *args)
             on_ground, _ = ground_to_bev(self._grounds[pitch_deg].astype(np.float32), *args)
             valid = inside & (on_ground > 0.5)
-            sigma_px = None if self.highpass_sigma_m is None else self.highpass_sigma_m / grid.resolution_m
-            self._bevs[key] = (_channels(bev, sigma_px, valid), valid)
+            self._bevs[key] = (_channels(bev, self.highpass_sigma_m, grid.resolution_m, valid), valid)
         return self._bevs[key]
 
 
@@ -246,8 +247,8 @@ class ClassicalBackend:
             if abs(scale - 1.0) > 1e-6:
                 feature = cv2.resize(feature, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             px_from_enu = _affine_px_from_enu(raster, area, scale)
-            sigma_px = None if self.highpass_sigma_m is None else self.highpass_sigma_m / resolution_m
-            spectra = _Spectra.of(_channels(feature, sigma_px), self._radius_px(resolution_m))
+            channels = _channels(feature, self.highpass_sigma_m, resolution_m)
+            spectra = _Spectra.of(channels, self._radius_px(resolution_m))
             enu_from_px = cv2.invertAffineTransform(px_from_enu)
             self._satellites[key] = _Satellite(spectra, px_from_enu, enu_from_px, scale, resolution_m)
         return self._satellites[key]

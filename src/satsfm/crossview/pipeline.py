@@ -112,8 +112,7 @@ def run(
         query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta, gravity.get(path.stem),
                       ground_rows.get(path.stem))  # fmt: skip
         images[path.stem] = backend.localize(query, area)
-    meta = backend_settings(backend)
-    hyps = HypothesisSet(site.name, area.frame, conf.backend, images, meta)
+    hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
