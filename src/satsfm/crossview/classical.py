@@ -17,8 +17,8 @@ Per image (crossview_methods.md sections 2d and 6.3):
    with the feature alone, 77 / 108 with its high-pass too (71 / 105 with the high-pass alone; on the
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
-   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 2.1-2.3 s,
-   from 1.4-1.5 s with the feature alone out to 30 m.
+   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 1.95-2.0 s
+   (2.3-2.7 s searching the pitch), from 1.4-1.5 s with the feature alone out to 30 m.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -93,19 +93,22 @@ class _Spectra:
         rows, cols = self.shape_fft
         out_rows, out_cols = slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w)
 
-        def spectrum(kernel: np.ndarray) -> np.ndarray:
-            """rfft2 zero-padded to the FFT shape, its first pass over the kernel's own rows only."""
-            return sfft.fft(sfft.rfft(kernel[..., ::-1, ::-1], cols, axis=-1), rows, axis=-2)  # flipped: correlation
-
         def correlation(product: np.ndarray) -> np.ndarray:
-            """irfft2 cropped to the output, its last pass over the output rows only."""
-            return sfft.irfft(sfft.ifft(product, axis=-2)[..., out_rows, :], cols, axis=-1)[..., out_cols]
+            """irfft2 cropped to the output, its last pass over the output rows only (``product`` is overwritten)."""
+            columns = sfft.ifft(product, axis=-2, overwrite_x=True)[..., out_rows, :]
+            return sfft.irfft(columns, cols, axis=-1)[..., out_cols]
 
         channels = len(t)
-        f_t, f_m = spectrum(t), spectrum(m)
-        st = correlation(self.f_s_s2[:channels] * f_t)
+        # rfft2 of the flipped kernels (correlation), zero-padded to the FFT shape; the first pass over the
+        # kernels' own rows only
+        kernels = np.concatenate([t, m[None]])[..., ::-1, ::-1]
+        f_kernels = sfft.fft(sfft.rfft(kernels, cols, axis=-1), rows, axis=-2, overwrite_x=True)
+        f_t, f_m = f_kernels[:channels], f_kernels[channels:]
+        st = correlation(np.multiply(self.f_s_s2[:channels], f_t, out=f_t))
         sm, var = np.split(correlation(self.f_s_s2 * f_m), 2)
-        var -= np.square(sm) / n
+        np.square(sm, out=sm)
+        sm /= n
+        var -= sm
         st /= np.sqrt(np.maximum(var, 1e-3 * n, out=var), out=var)
         return st.mean(axis=0)
 
@@ -286,8 +289,9 @@ class ClassicalBackend:
             ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
             if best is None:
                 best, which = np.full_like(ncc, -np.inf), np.zeros(ncc.shape, np.int32)
-            which[ncc > best] = k
-            np.maximum(best, ncc, out=best)
+            better = ncc > best
+            np.copyto(which, k, where=better)
+            np.copyto(best, ncc, where=better)
         return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
 
     def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float]) -> list[_Peak]:
