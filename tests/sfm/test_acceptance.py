@@ -75,8 +75,14 @@ def test_two_zones_give_two_submodels(tmp_path):
             assert median_m <= 0.5
             assert up_deg <= 2.0
     # Not yet met: one submodel per zone. Zone 0 maps into one (55 images, registration at >= 12 inliers and
-    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6): views of bare
-    # lawn and road match nothing (0 to 51 raw matches with their neighbours), which breaks its loop twice.
+    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6). Its four views of
+    # bare lawn (0112-0115) match nothing, but the loop closes past them; it breaks at 0079 | 0080 and
+    # 0085 | 0086, where the views see only the divider, about 120 m off: the pairs verify (464 and 255
+    # inliers), but a 2.6 m step gives its points about 1.2 deg of parallax, under the mapper's 1.5 deg,
+    # so the last image of a model holds few points (15-166) and the next finds 3-8 2D-3D matches in it.
+    # Tried (session 8): triangulation and filter angles 0.5 / 0.75 deg (33 + 18 + 3 + 3; unchanged),
+    # hierarchical mapping with 30-60 image leaves (26 / 24 / 8-9), global mapping (glues both zones: one
+    # model, 108 m median error after a similarity fit), more registration trials or fewer inliers.
     assert len(result.submodels) <= 4
     assert result.summary["num_registered"] >= 110
 
