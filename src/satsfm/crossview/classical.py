@@ -28,6 +28,11 @@ Per image (crossview_methods.md sections 2d and 6.3):
    its best NCC; the top-K cells with distinct peaks go on.
 4. Fine: in each retrieved cell, at full resolution, the heading around the coarse one, then the pitch,
    then a finer heading step, and a parabola through the peak's neighbours for the sub-pixel position.
+   (Screening the 20 best coarse cells by a full-resolution heading sweep and refining the top-K of
+   those raised the six sites' top-1 / best of the top 5 within 5 m to 134 / 171 of 240, for 2.03 s
+   per image, but fed the consensus coherent look-alikes at the lower ranks: end to end, degraded step
+   4 went from 82.5% to 30% of its images within 5 m, the demo's +Robust median from 0.17 to 0.23 m.
+   Not kept.)
 
 Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
 ``(peak - runner_up) / peak``, clipped to [0, 1].
