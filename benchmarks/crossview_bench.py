@@ -5,8 +5,9 @@ Run by hand (not a test):
 
     OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--gravity] [--out bench.json]
 
-Without ``--gravity`` the matcher searches its candidate pitches (no SfM); with it, each image gets its
-true pitch and roll, as an SfM submodel's gravity gives them. The target is <= 2 s per image per core.
+Without ``--gravity`` the matcher has no SfM: pitch and roll from the vertical vanishing point, or its
+candidate pitches where none is found; with it, each image gets its true pitch and roll, as an SfM
+submodel's gravity gives them. The target is <= 2 s per image per core.
 """
 
 from __future__ import annotations

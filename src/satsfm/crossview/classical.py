@@ -3,7 +3,10 @@
 Per image (crossview_methods.md sections 2d and 6.3):
 
 1. BEV: inverse perspective mapping of a feature image onto the ground plane (intrinsics, camera
-   height, pitch and roll from SfM gravity when known, else each of a few candidate pitches), masked
+   height, pitch and roll from SfM gravity when known, else from the vertical vanishing point
+   (``satsfm.crossview.vanishing``) where the facades show one, else each of a few candidate pitches;
+   without SfM, top-1 / best of the top 5 within 5 m on the six sites below: 63 / 77 of 240 with the
+   vanishing point, 14 / 23 with the candidate pitches alone), masked
    to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``;
    in the columns where SfM saw facades meet the ground, below them instead: ``satsfm.sfm.ground``).
    The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
@@ -50,11 +53,14 @@ import scipy.fft as sfft
 from satsfm.crossview.backends import Query, SearchArea, register
 from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev, highpass, with_ground_rows
 from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.crossview.vanishing import estimate_vertical
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
 
 NAME = "classical"
 FEATURES = ("exg", "gray")
+MAX_VANISHING_PITCH_DEG = 30.0
+MAX_VANISHING_ROLL_DEG = 15.0
 
 
 @dataclass(frozen=True)
@@ -222,8 +228,9 @@ class ClassicalBackend:
                  fine_radius_m: float = 4.0, feature: str = "exg",
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
                  refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5),
-                 highpass_sigma_m: float | None = 2.5) -> None:  # fmt: skip
-        """``seed`` is taken for the common backend interface; this matcher draws nothing at random.
+                 highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True) -> None:  # fmt: skip
+        """``seed``: the vanishing point's RANSAC (a generator seeded anew for each image);
+        ``vanishing_point=False`` searches the candidate pitches wherever SfM gives no gravity.
         ``feature``: what is correlated, ``exg`` (excess green) or ``gray``, and with ``highpass_sigma_m``
         (``None``: off) its high-pass as a second channel (module docstring). The far ground shifts with
         the pitch (0.5 deg moves the 40 m row by 7-11 m), so the coarse sweep tries the SfM pitch plus each of
@@ -241,6 +248,7 @@ class ClassicalBackend:
         self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg
         self.pitch_candidates_deg, self.default_hfov_deg = tuple(pitch_candidates_deg), default_hfov_deg
         self.min_peak_separation_m, self.fine_radius_m = min_peak_separation_m, fine_radius_m
+        self.vanishing_point = vanishing_point
         self._satellites: dict[tuple[int, float], _Satellite] = {}
 
     def _radius_px(self, resolution_m: float) -> int:
@@ -371,6 +379,18 @@ class ClassicalBackend:
         return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, pitch,
                      peak.raster_index)  # fmt: skip
 
+    def _vertical(self, image_bgr: np.ndarray, K: np.ndarray) -> tuple[float, float] | None:
+        """Pitch and roll from the vertical vanishing point, when it is found and the camera it gives is
+        upright enough for a ground-level photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``)."""
+        gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
+        estimate = estimate_vertical(gray, K, np.random.default_rng(self.seed))
+        if estimate is None:
+            return None
+        pitch, roll = estimate.pitch_roll_deg
+        if abs(pitch) > MAX_VANISHING_PITCH_DEG or abs(roll) > MAX_VANISHING_ROLL_DEG:
+            return None
+        return pitch, roll
+
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR)
         if image is None:
@@ -391,6 +411,10 @@ class ClassicalBackend:
         if query.gravity_pitch_roll_deg is not None:
             pitch, roll = query.gravity_pitch_roll_deg
             pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+        elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
+            pitch, roll = vertical
+            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+            notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
         ground_rows = query.ground_rows_px

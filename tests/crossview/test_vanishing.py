@@ -1,0 +1,61 @@
+import cv2
+import numpy as np
+import pytest
+
+from satsfm.crossview.backends import Query, make_backend
+from satsfm.crossview.pipeline import CrossviewConfig, search_area
+from satsfm.crossview.vanishing import estimate_vertical, pitch_roll_from_up
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, heading_pitch_roll_from_cam_from_enu
+from satsfm.io.site import load_site
+from satsfm.io.wriva import read_metadata
+
+
+@pytest.mark.parametrize(("heading_deg", "pitch_deg", "roll_deg"), [(0, -6, 0), (137, 12, -4), (-95, -25, 9)])
+def test_pitch_and_roll_come_back_from_the_up_direction(heading_deg, pitch_deg, roll_deg):
+    up_cam = cam_from_enu_from_heading_pitch_roll(heading_deg, pitch_deg, roll_deg) @ [0.0, 0.0, 1.0]
+    assert pitch_roll_from_up(up_cam) == pytest.approx((pitch_deg, roll_deg), abs=1e-9)
+
+
+def test_the_vertical_vanishing_point_gives_the_pitch_and_roll_of_campus_views(campus_walk):
+    site = load_site(campus_walk)
+    pitch_errors, roll_errors = [], []
+    for path in site.image_paths:
+        meta = read_metadata(site.reference_paths[path.stem])
+        _, pitch, roll = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
+        found = estimate_vertical(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), meta.intrinsics.camera_matrix,
+                                  np.random.default_rng(0))  # fmt: skip
+        if found is not None:
+            pitch_est, roll_est = found.pitch_roll_deg
+            pitch_errors.append(abs(pitch_est - pitch))
+            roll_errors.append(abs(roll_est - roll))
+    print(f"\n{len(pitch_errors)} of {len(site.image_paths)} found; pitch error median "
+          f"{np.median(pitch_errors):.2f} deg, max {max(pitch_errors):.2f}; roll median "
+          f"{np.median(roll_errors):.2f}")  # fmt: skip
+    assert len(pitch_errors) >= 0.6 * len(site.image_paths)  # 10 of 14: the others see too few verticals
+    assert np.median(pitch_errors) <= 0.5 and np.median(roll_errors) <= 0.5
+
+
+def test_an_image_without_vertical_lines_gives_no_estimate():
+    rng = np.random.default_rng(0)
+    gray = cv2.GaussianBlur(rng.uniform(0, 255, (480, 640)).astype(np.uint8), (0, 0), 3)  # texture, no lines
+    stripes = np.repeat((np.arange(480) // 40 % 2 * 200).astype(np.uint8)[:, None], 640, axis=1)  # horizontal
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    assert estimate_vertical(gray, K, rng) is None
+    assert estimate_vertical(stripes, K, rng) is None
+
+
+def test_without_sfm_the_vanishing_point_localizes_views_the_pitch_search_misses(campus_walk):
+    site = load_site(campus_walk)
+    area = search_area(site, CrossviewConfig())
+    within = {}
+    for vanishing_point in (True, False):
+        backend = make_backend("classical", vanishing_point=vanishing_point)
+        errors_m = []
+        for path in site.image_paths:
+            meta = read_metadata(site.reference_paths[path.stem])
+            top = backend.localize(Query(path.stem, path, meta.intrinsics), area).hypotheses[0]
+            east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
+            errors_m.append(np.hypot(top.east_m - east, top.north_m - north))
+        within[vanishing_point] = int(np.sum(np.array(errors_m) < 5.0))
+    print(f"\ntop-1 within 5 m: vanishing point {within[True]}, pitch search {within[False]}")
+    assert within[True] >= 6 and within[True] >= within[False] + 3  # measured: 7 against 2
