@@ -89,7 +89,7 @@ def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, h
     assert abs(angle_diff_deg(top.heading_deg, true_heading)) < 2.0
     assert result.pitch_deg == pitch_deg  # the pitch search picks the right candidate
     assert top.score > 0.95  # one hypothesis: the 80 m raster has no second place 10 m away
-    assert result.status == "ok"
+    assert result.status == "pitch searched (no SfM gravity, no vertical vanishing point)"  # flat ground: no lines
 
 
 @pytest.mark.parametrize(("x_m", "y_m", "heading_deg"), [(3.0, -2.0, 80.0), (12.0, 20.0, 35.0)])

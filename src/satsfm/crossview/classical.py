@@ -417,6 +417,8 @@ class ClassicalBackend:
             notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
+            why = "no SfM gravity, no vertical vanishing point" if self.vanishing_point else "no SfM gravity"
+            notes.append(f"pitch searched ({why})")
         ground_rows = query.ground_rows_px
         if ground_rows is not None and len(ground_rows) != width:
             ground_rows = None
