@@ -1,19 +1,12 @@
 import cv2
 import numpy as np
-import pytest
 
 from satsfm.crossview.backends import Query, make_backend
 from satsfm.crossview.pipeline import CrossviewConfig, search_area
-from satsfm.crossview.vanishing import estimate_vertical, pitch_roll_from_up
-from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, heading_pitch_roll_from_cam_from_enu
+from satsfm.crossview.vanishing import estimate_vertical
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, pitch_roll_from_up
 from satsfm.io.site import load_site
 from satsfm.io.wriva import read_metadata
-
-
-@pytest.mark.parametrize(("heading_deg", "pitch_deg", "roll_deg"), [(0, -6, 0), (137, 12, -4), (-95, -25, 9)])
-def test_pitch_and_roll_come_back_from_the_up_direction(heading_deg, pitch_deg, roll_deg):
-    up_cam = cam_from_enu_from_heading_pitch_roll(heading_deg, pitch_deg, roll_deg) @ [0.0, 0.0, 1.0]
-    assert pitch_roll_from_up(up_cam) == pytest.approx((pitch_deg, roll_deg), abs=1e-9)
 
 
 def test_the_vertical_vanishing_point_gives_the_pitch_and_roll_of_campus_views(campus_walk):
@@ -25,7 +18,7 @@ def test_the_vertical_vanishing_point_gives_the_pitch_and_roll_of_campus_views(c
         found = estimate_vertical(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), meta.intrinsics.camera_matrix,
                                   np.random.default_rng(0))  # fmt: skip
         if found is not None:
-            pitch_est, roll_est = found.pitch_roll_deg
+            pitch_est, roll_est = pitch_roll_from_up(found)
             pitch_errors.append(abs(pitch_est - pitch))
             roll_errors.append(abs(roll_est - roll))
     print(f"\n{len(pitch_errors)} of {len(site.image_paths)} found; pitch error median "

@@ -9,6 +9,7 @@ from satsfm.geo.orientation import (
     enu_from_photo_from_opk,
     heading_pitch_roll_from_cam_from_enu,
     opk_from_cam_from_enu,
+    pitch_roll_from_up,
 )
 
 
@@ -81,3 +82,9 @@ class TestHeadingPitchRoll:
         assert heading_pitch_roll_from_cam_from_enu(R) == pytest.approx((40.0, -90.0, 0.0), abs=1e-9)
         R = cam_from_enu_from_heading_pitch_roll(-150.0, 90.0, 0.0)
         assert heading_pitch_roll_from_cam_from_enu(R) == pytest.approx((-150.0, 90.0, 0.0), abs=1e-9)
+
+
+@pytest.mark.parametrize(("heading_deg", "pitch_deg", "roll_deg"), [(0, -6, 0), (137, 12, -4), (-95, -25, 9)])
+def test_pitch_and_roll_come_back_from_the_up_direction(heading_deg, pitch_deg, roll_deg):
+    up_cam = cam_from_enu_from_heading_pitch_roll(heading_deg, pitch_deg, roll_deg) @ [0.0, 0.0, 1.0]
+    assert pitch_roll_from_up(up_cam) == pytest.approx((pitch_deg, roll_deg), abs=1e-9)

@@ -55,6 +55,7 @@ from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_b
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.crossview.vanishing import estimate_vertical
 from satsfm.errors import SatsfmError
+from satsfm.geo.orientation import pitch_roll_from_up
 from satsfm.geo.raster import GeoRaster
 
 NAME = "classical"
@@ -383,10 +384,10 @@ class ClassicalBackend:
         """Pitch and roll from the vertical vanishing point, when it is found and the camera it gives is
         upright enough for a ground-level photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``)."""
         gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
-        estimate = estimate_vertical(gray, K, np.random.default_rng(self.seed))
-        if estimate is None:
+        up_cam = estimate_vertical(gray, K, np.random.default_rng(self.seed))
+        if up_cam is None:
             return None
-        pitch, roll = estimate.pitch_roll_deg
+        pitch, roll = pitch_roll_from_up(up_cam)
         if abs(pitch) > MAX_VANISHING_PITCH_DEG or abs(roll) > MAX_VANISHING_ROLL_DEG:
             return None
         return pitch, roll

@@ -15,40 +15,16 @@ Segments are taken as straight in a pinhole image: lens distortion is not remove
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
-
-from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
-
-
-@dataclass(frozen=True)
-class VerticalEstimate:
-    up_cam: np.ndarray  # unit world-up direction in camera axes (x right, y down, z forward)
-    num_inliers: int
-    num_segments: int
-
-    @property
-    def pitch_roll_deg(self) -> tuple[float, float]:
-        return pitch_roll_from_up(self.up_cam)
-
-
-def pitch_roll_from_up(up_cam: np.ndarray) -> tuple[float, float]:
-    """Pitch and roll (docs/conventions.md) of a camera that sees the world's up as ``up_cam``."""
-    up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
-    north = np.array([0.0, 0.0, 1.0]) - up[2] * up  # the optical axis, levelled (heading is arbitrary)
-    north /= np.linalg.norm(north)
-    east = np.cross(north, up)
-    _, pitch, roll = heading_pitch_roll_from_cam_from_enu(np.stack([east, north, up], axis=1))
-    return pitch, roll
 
 
 def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator, *, min_length_px: float = 25.0,
                       max_tilt_deg: float = 25.0, max_error_deg: float = 0.5, iterations: int = 300,
-                      min_inliers: int = 8) -> VerticalEstimate | None:  # fmt: skip
-    """The world's up in camera axes from the image's near-vertical segments (module docstring), or None
-    when fewer than ``min_inliers`` segments agree on one."""
+                      min_inliers: int = 8) -> np.ndarray | None:  # fmt: skip
+    """The world's up, a unit vector in camera axes (x right, y down, z forward), from the image's
+    near-vertical segments (module docstring), or None when fewer than ``min_inliers`` segments agree on
+    one. Its pitch and roll: ``satsfm.geo.orientation.pitch_roll_from_up``."""
     found = cv2.createLineSegmentDetector().detect(gray)[0]
     if found is None:
         return None
@@ -82,4 +58,4 @@ def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator,
     up = np.linalg.svd(weighted)[2][-1]
     if up[1] > 0:  # camera y points down, so the world's up has a negative y for an upright camera
         up = -up
-    return VerticalEstimate(up, int(best_inliers.sum()), len(segments))
+    return up

@@ -107,3 +107,22 @@ def heading_pitch_roll_from_cam_from_enu(cam_from_enu: ArrayLike) -> tuple[float
         heading = np.arctan2(heading_dir[0], heading_dir[1])
         roll = 0.0
     return float(wrap_deg(np.degrees(heading))), float(np.degrees(pitch)), float(np.degrees(roll))
+
+
+def rotation_onto_z(up: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit ``up`` onto +z (Rodrigues)."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up, z)
+    s, c = np.linalg.norm(axis), float(up @ z)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx
+
+
+def pitch_roll_from_up(up_cam: ArrayLike) -> tuple[float, float]:
+    """Pitch and roll in degrees of a camera that sees the world's up as ``up_cam`` (camera axes)."""
+    up = np.asarray(up_cam, dtype=float)
+    _, pitch, roll = heading_pitch_roll_from_cam_from_enu(rotation_onto_z(up / np.linalg.norm(up)).T)
+    return pitch, roll

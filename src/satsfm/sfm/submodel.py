@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rotation_onto_z
 from satsfm.io.jsonfile import read_json_object, write_json
 
 SUBMODEL_JSON = "submodel.json"
@@ -52,18 +52,6 @@ def robust_up(
             break
         keep = roll_ok
     return up / np.linalg.norm(up)
-
-
-def rotation_onto_z(up: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit ``up`` onto +z (Rodrigues)."""
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(up, z)
-    s, c = np.linalg.norm(axis), float(up @ z)
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = axis / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1 - c) * kx @ kx
 
 
 @dataclass(frozen=True)
