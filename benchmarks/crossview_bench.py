@@ -3,11 +3,15 @@ area at 0.5 m, and its accuracy on the same synthetic campus images.
 
 Run by hand (not a test):
 
-    OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--gravity] [--out bench.json]
+    OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--gravity] [--no-ground-map]
+        [--out bench.json]
 
 Without ``--gravity`` the matcher has no SfM: pitch and roll from the vertical vanishing point, or its
 candidate pitches where none is found; with it, each image gets its true pitch and roll, as an SfM
-submodel's gravity gives them. The target is <= 2 s per image per core.
+submodel's gravity gives them. The images go through ``localize_all`` as the stage runs them: views with
+little ground in sight wait for the ground map the others teach and are matched with it
+(``--no-ground-map``: every image on its ground alone); their seconds are reported apart. The target is
+<= 2 s per image per core.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=6)
     parser.add_argument("--gravity", action="store_true", help="pitch and roll from the reference, as from SfM")
+    parser.add_argument("--no-ground-map", action="store_true", help="match every image on its ground alone")
     parser.add_argument("--out", type=Path, help="write the figures as JSON here too")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -41,29 +46,42 @@ def main() -> None:
                                    Path(tmp) / "synth-campus-420m")  # fmt: skip
         site = load_site(site_dir)
         area = search_area(site, CrossviewConfig())
-        backend = make_backend("classical")
+        backend = make_backend("classical", ground_map=not args.no_ground_map)
         t0 = time.perf_counter()
         backend.localize(Query("warm", site.image_paths[0], None), area)  # builds the satellite spectra once
         setup_s = time.perf_counter() - t0
-        times, errors_m, errors_deg = [], [], []
+        queries, truth = [], {}
         for path in site.image_paths:
             meta = read_metadata(site.reference_paths[path.stem])
             heading, pitch, roll = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
             gravity = (pitch, roll) if args.gravity else None
-            t0 = time.perf_counter()
-            result = backend.localize(Query(path.stem, path, meta.intrinsics, gravity_pitch_roll_deg=gravity), area)
-            times.append(time.perf_counter() - t0)
+            queries.append(Query(path.stem, path, meta.intrinsics, gravity_pitch_roll_deg=gravity))
             east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
+            truth[path.stem] = (east, north, heading)
+        stamps = [time.perf_counter()]
+        results = backend.localize_all(queries, area, lambda: stamps.append(time.perf_counter()))
+        # images report in the order they finish: those that waited for the ground map last
+        waited = {stem for stem, r in results.items() if "m2 of ground in view" in r.status}
+        finished = [stem for stem in results if stem not in waited] + [stem for stem in results if stem in waited]
+        seconds = dict(zip(finished, np.diff(stamps), strict=True))
+        errors_m, errors_deg = [], []
+        for stem, result in results.items():
+            east, north, heading = truth[stem]
             top = result.hypotheses[0]
             errors_m.append(float(np.hypot(top.east_m - east, top.north_m - north)))
             errors_deg.append(abs(float(angle_diff_deg(top.heading_deg, heading))))
+    waiting_s = [seconds[stem] for stem in waited]
+    alone_s = [seconds[stem] for stem in results if stem not in waited]
     figures = {
         "search_area_m": 420,
         "gravity": args.gravity,
         "cells": len(area.cells),
         "setup_s": setup_s,
-        "seconds_per_image_median": float(np.median(times)),
-        "seconds_per_image_max": float(np.max(times)),
+        "seconds_per_image_mean": float(np.mean(list(seconds.values()))),
+        "seconds_per_image_median": float(np.median(alone_s)) if alone_s else None,
+        "seconds_per_image_max": float(np.max(alone_s)) if alone_s else None,
+        "images_waiting_for_the_ground_map": len(waiting_s),
+        "seconds_waiting_images_median": float(np.median(waiting_s)) if waiting_s else None,
         "top1_error_m_median": float(np.median(errors_m)),
         "top1_heading_error_deg_median": float(np.median(errors_deg)),
         "within_5m": float(np.mean(np.array(errors_m) < 5.0)),

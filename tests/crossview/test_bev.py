@@ -6,6 +6,7 @@ import pytest
 
 from satsfm.crossview.bev import (
     BevGrid,
+    behind_facades,
     excess_green,
     ground_to_bev,
     highpass,
@@ -120,3 +121,19 @@ def test_highpass_keeps_the_texture_and_ignores_what_the_mask_leaves_out():
     inside = mask & (np.arange(200)[:, None] > 30) & (np.arange(200)[:, None] < 170)
     assert np.corrcoef(kept[inside], fine[inside])[0, 1] > 0.9 and abs(kept[inside].mean()) < 0.05
     assert np.abs(highpass(image, 8.0)[:, 90:110]).max() > 2.0  # unmasked, the step itself is texture
+
+
+def test_behind_facades_is_the_first_metres_of_ground_past_where_a_facade_cuts_it_off():
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    pitch_deg, height_m, depth_m = -10.0, 1.6, 4.0
+    rows = np.arange(480)[:, None]
+    horizon = horizon_rows(K, pitch_deg, 0.0, 640)
+    ground = np.where(np.arange(640)[None, :] < 400, rows >= 330, rows > horizon[None, :] + 1)  # facade left only
+    behind = behind_facades(ground, K, pitch_deg, 0.0, height_m, depth_m)
+    assert not behind[:, 400:].any()  # ground up to the horizon: nothing stands there
+    # the principal column, on its own: a row's ray falls at atan((v - cy) / f) - pitch below the horizon
+    range_m = height_m / np.tan(np.arctan((np.arange(480) - 239.5) / 500.0) - np.radians(pitch_deg))
+    below = np.arange(480) > 239.5 + 500.0 * np.tan(np.radians(pitch_deg))
+    expected = below & (range_m > range_m[330]) & (range_m <= range_m[330] + depth_m)
+    assert expected.sum() >= 50  # the facade stands 4.3 m away; rows 248-329 fall 4.4-8.3 m away
+    np.testing.assert_array_equal(behind[:, 320], expected)

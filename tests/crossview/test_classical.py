@@ -164,3 +164,32 @@ def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
           f"fixed {errors['fixed']:.2f} m")  # fmt: skip
     assert abs(pitches["refined"] - pitch_deg) <= 0.15
     assert errors["refined"] < 1.0 and errors["refined"] < errors["fixed"]
+
+
+def test_the_ground_map_localizes_views_that_see_little_ground(campus_walk):
+    """Views of a facade close by see a strip of ground that fits along many buildings; matched after the
+    others with their free space against the ground map those taught, they are found."""
+    from satsfm.crossview.pipeline import CrossviewConfig, search_area
+    from satsfm.io.site import load_site
+    from satsfm.io.wriva import read_metadata
+
+    site = load_site(campus_walk)
+    area = search_area(site, CrossviewConfig())
+    queries, truth = [], {}
+    for path in site.image_paths:
+        meta = read_metadata(site.reference_paths[path.stem])
+        queries.append(Query(path.stem, path, meta.intrinsics))
+        truth[path.stem] = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)[:2]
+    runs = {on: make_backend("classical", ground_map=on).localize_all(queries, area) for on in (True, False)}
+    waited = [stem for stem, r in runs[True].items() if "against the ground map of" in r.status]
+
+    def within_5m(results, stems):
+        tops = {s: results[s].hypotheses[0] for s in stems}
+        return sum(np.hypot(t.east_m - truth[s][0], t.north_m - truth[s][1]) < 5.0 for s, t in tops.items())
+
+    found = {on: within_5m(runs[on], waited) for on in (True, False)}
+    print(f"\n{len(waited)} of {len(queries)} views waited for the ground map; within 5 m with it {found[True]}, "
+          f"alone {found[False]}")  # fmt: skip
+    assert len(waited) >= 4 and found[True] >= len(waited) - 1 and found[True] >= found[False] + 2  # 5 / 5 vs 3
+    for stem in set(truth) - set(waited):  # the others are matched on their ground alone either way
+        assert runs[True][stem].hypotheses == runs[False][stem].hypotheses

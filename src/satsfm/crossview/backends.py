@@ -1,14 +1,16 @@
 """The cross-view backend interface and its registry.
 
 A backend turns one :class:`Query` (a ground image, what is known about its camera) into ranked
-hypotheses against the site's satellite cells (:class:`SearchArea`). Backends register under a name
-(``@register("classical")``) and are built by :func:`make_backend` from the stage's config.
+hypotheses against the site's satellite cells (:class:`SearchArea`), and a site's queries all at once
+(``localize_all``: where what some images show helps the others; else :func:`localize_each`). Backends
+register under a name (``@register("classical")``) and are built by :func:`make_backend` from the
+stage's config.
 """
 
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -78,6 +80,22 @@ class Backend(Protocol):
     name: str
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
+
+    def localize_all(
+        self, queries: Sequence[Query], area: SearchArea, progress: Callable[[], None] = ...
+    ) -> dict[str, ImageHypotheses]:
+        """Every query's hypotheses by stem, in the queries' order; ``progress()`` once per image done."""
+        ...
+
+
+def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea,
+                  progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+    """``localize_all`` of a backend whose images do not depend on each other."""
+    results = {}
+    for query in queries:
+        results[query.stem] = backend.localize(query, area)
+        progress()
+    return results
 
 
 def backend_settings(backend: Backend) -> dict:

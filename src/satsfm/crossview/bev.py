@@ -152,6 +152,31 @@ def with_ground_rows(mask: np.ndarray, ground_rows: np.ndarray, K: np.ndarray, p
     return np.where(known[None, :], np.arange(h)[:, None] > bound[None, :], mask)
 
 
+def behind_facades(ground: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg: float, camera_height_m: float,
+                   depth_m: float) -> np.ndarray:  # fmt: skip
+    """Pixels whose ray would meet the ground within ``depth_m`` beyond where a facade cuts the ground off.
+
+    ``ground`` (bool (H, W)) is ground from the bottom edge up to each column's free-space boundary
+    (``ground_mask``). In a column whose boundary lies below the horizon, something stands there, and the
+    first ``depth_m`` of ground behind it is taken as that building's footprint: the pixels above the
+    boundary whose ground point (the ray's, were it not blocked) lies that far beyond the boundary's.
+    A column without ground has its facade at the bottom row's range. Returns bool (H, W).
+    """
+    h, w = ground.shape
+    level_from_cam = cam_from_enu_from_heading_pitch_roll(0.0, pitch_deg, roll_deg).T
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ (level_from_cam @ np.linalg.inv(K)).T
+    down = rays[..., 2] < -1e-6
+    with np.errstate(divide="ignore", invalid="ignore"):
+        range_m = np.where(down, camera_height_m * np.hypot(rays[..., 0], rays[..., 1]) / -rays[..., 2], np.inf)
+    top = np.where(ground.any(axis=0), np.argmax(ground, axis=0), h - 1)  # each column's highest ground row
+    boundary_m = range_m[top, np.arange(w)]
+    facade = top > horizon_rows(K, pitch_deg, roll_deg, w) + 2.0
+    with np.errstate(invalid="ignore"):  # inf - inf where a column's boundary is above the horizon (no facade)
+        beyond = range_m - boundary_m[None, :]
+    return ~ground & down & facade[None, :] & (beyond > 0) & (beyond <= depth_m)
+
+
 def excess_green(image_rgb: np.ndarray) -> np.ndarray:
     """The excess-green index ``(2G - R - B) / (R + G + B)`` of an RGB image (float32, (H, W)): vegetation
     against built surfaces, independent of brightness, so it survives the sun and exposure changes between

@@ -36,6 +36,25 @@ Per image (crossview_methods.md sections 2d and 6.3):
    per image, but fed the consensus coherent look-alikes at the lower ranks: end to end, degraded step
    4 went from 82.5% to 30% of its images within 5 m, the demo's +Robust median from 0.17 to 0.23 m.
    Not kept.)
+5. The ground map (``localize_all``, a site's images together). A view of a facade close by sees a strip
+   of ground that fits along many buildings: on the six sites below, with under 200 m^2 of ground in the
+   coarse BEV the top-1 was within 5 m for 13 of 75 views, with 300 m^2 or more for 101 of 124. So the
+   views under ``ground_map_below_m2`` (300 m^2) wait; the others, matched as above, teach the site's
+   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite colours lie under
+   the ground they see, which under the first metres behind their facades); then, if at least
+   ``ground_map_min_images`` (5) taught, each waiting view is matched with a third channel, its free
+   space (1 on its ground, 0 on the ``building_depth_m``, 4 m, behind the facades that cut it off:
+   ``bev.behind_facades``) against the map's ``P(ground)``, counting as ``occupancy_weight`` (1)
+   channels in the mean. Top-1 / best of the top 5 within 5 m on the six sites: with SfM 131 / 160 ->
+   166 / 201 of 240 (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% / 85%), without
+   SfM (the vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99. Tried: a building depth of 6 m
+   161 / 204; waiting below 400 m^2 168 / 199, below 200 m^2 149 / 187; teaching only from top-1s of
+   confidence >= 0.05 (97% of those within 5 m, against 81% of all) 165 / 203, without SfM 72 / 91: a
+   wrong top-1 is mostly a look-alike, whose ground and buildings lie on ground and buildings too. With
+   every view matched with the channel (a first pass over all to teach the map), weight 2 was no better
+   on four sites, the excess-green index as ``P(ground)`` lost (demo 47.5% / 52.5%), and the buildings'
+   true footprints as the map gave the demo 70% / 92.5% (the taught map 77.5% / 82.5%). The colours'
+   rarity over the whole raster, as a map needing no teaching, found half the roofs at 4% false ground.
 
 Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
 ``(peak - runner_up) / peak``, clipped to [0, 1].
@@ -44,6 +63,7 @@ Score: the peak NCC. Confidence of the top-1: how far it stands above the best p
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -51,7 +71,16 @@ import numpy as np
 import scipy.fft as sfft
 
 from satsfm.crossview.backends import Query, SearchArea, register
-from satsfm.crossview.bev import BevGrid, excess_green, ground_mask, ground_to_bev, highpass, with_ground_rows
+from satsfm.crossview.bev import (
+    BevGrid,
+    behind_facades,
+    excess_green,
+    ground_mask,
+    ground_to_bev,
+    highpass,
+    with_ground_rows,
+)
+from satsfm.crossview.groundmap import GroundColours, lab_of
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.crossview.vanishing import estimate_vertical
 from satsfm.errors import SatsfmError
@@ -200,22 +229,40 @@ class _View:
     highpass_sigma_m: float | None
     _grounds: dict[float, np.ndarray] = field(default_factory=dict)
     _bevs: dict[tuple[float, BevGrid], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    _occupancies: dict[tuple[float, BevGrid, float], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    def ground(self, pitch_deg: float) -> np.ndarray:
+        """The pixels that look like ground (bool (H, W)), SfM's ground rows where it has them."""
+        if pitch_deg not in self._grounds:
+            mask = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+            if self.ground_rows_px is not None:
+                mask = with_ground_rows(mask, self.ground_rows_px, self.K, pitch_deg, self.roll_deg)
+            self._grounds[pitch_deg] = mask
+        return self._grounds[pitch_deg]
 
     def bev(self, pitch_deg: float, grid: BevGrid) -> tuple[np.ndarray, np.ndarray]:
         """The BEV at this pitch and its mask: inside the image and on pixels that look like ground."""
         key = (pitch_deg, grid)
         if key not in self._bevs:
-            if pitch_deg not in self._grounds:
-                mask = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
-                if self.ground_rows_px is not None:
-                    mask = with_ground_rows(mask, self.ground_rows_px, self.K, pitch_deg, self.roll_deg)
-                self._grounds[pitch_deg] = mask
             args = (self.K, pitch_deg, self.roll_deg, self.camera_height_m, grid)
             bev, inside = ground_to_bev(self.feature, *args)
-            on_ground, _ = ground_to_bev(self._grounds[pitch_deg].astype(np.float32), *args)
+            on_ground, _ = ground_to_bev(self.ground(pitch_deg).astype(np.float32), *args)
             valid = inside & (on_ground > 0.5)
             self._bevs[key] = (_channels(bev, self.highpass_sigma_m, grid.resolution_m, valid), valid)
         return self._bevs[key]
+
+    def occupancy(self, pitch_deg: float, grid: BevGrid, depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Free space on the BEV grid, ``(1, rows, cols)``: 1 where the view sees ground, 0 on the first
+        ``depth_m`` behind the facades that cut it off (``bev.behind_facades``); and the mask of both."""
+        key = (pitch_deg, grid, depth_m)
+        if key not in self._occupancies:
+            behind = behind_facades(self.ground(pitch_deg), self.K, pitch_deg, self.roll_deg, self.camera_height_m,
+                                    depth_m)  # fmt: skip
+            args = (self.K, pitch_deg, self.roll_deg, self.camera_height_m, grid)
+            behind_bev, inside = ground_to_bev(behind.astype(np.float32), *args)
+            _, free = self.bev(pitch_deg, grid)
+            self._occupancies[key] = (free[None].astype(np.float32), free | (inside & (behind_bev > 0.5)))
+        return self._occupancies[key]
 
 
 @register(NAME)
@@ -229,7 +276,9 @@ class ClassicalBackend:
                  fine_radius_m: float = 4.0, feature: str = "exg",
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
                  refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5),
-                 highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True) -> None:  # fmt: skip
+                 highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True, ground_map: bool = True,
+                 ground_map_below_m2: float = 300.0, ground_map_min_images: int = 5,
+                 building_depth_m: float = 4.0, occupancy_weight: float = 1.0) -> None:  # fmt: skip
         """``seed``: the vanishing point's RANSAC (a generator seeded anew for each image);
         ``vanishing_point=False`` searches the candidate pitches wherever SfM gives no gravity.
         ``feature``: what is correlated, ``exg`` (excess green) or ``gray``, and with ``highpass_sigma_m``
@@ -238,7 +287,13 @@ class ClassicalBackend:
         ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
         ``refine_pitch_offsets_deg``. (The SfM pitch alone in the coarse sweep, a third of its time, gave
         the same 131 / 160 on the six sites of the module docstring, but 7 / 10 against 12 / 16 on
-        degraded step 4, whose SfM is the poorest.)"""
+        degraded step 4, whose SfM is the poorest.)
+        ``ground_map``: in ``localize_all``, views whose BEV holds less than ``ground_map_below_m2`` of ground
+        wait until the others have taught the site's ground map (``satsfm.crossview.groundmap``; at least
+        ``ground_map_min_images`` of them, else the waiting views are matched alone), then are matched with
+        their free space too: ground up to the
+        facades, ``building_depth_m`` of building behind them, correlated with the map and weighted as
+        ``occupancy_weight`` channels (module docstring)."""
         if feature not in FEATURES:
             raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
         self.feature, self.highpass_sigma_m = feature, highpass_sigma_m
@@ -250,7 +305,13 @@ class ClassicalBackend:
         self.pitch_candidates_deg, self.default_hfov_deg = tuple(pitch_candidates_deg), default_hfov_deg
         self.min_peak_separation_m, self.fine_radius_m = min_peak_separation_m, fine_radius_m
         self.vanishing_point = vanishing_point
+        self.ground_map, self.ground_map_below_m2 = ground_map, ground_map_below_m2
+        self.ground_map_min_images, self.building_depth_m = ground_map_min_images, building_depth_m
+        self.occupancy_weight = occupancy_weight
         self._satellites: dict[tuple[int, float], _Satellite] = {}
+        self._labs: dict[int, np.ndarray] = {}
+        self._colours: GroundColours | None = None  # the ground map, while ``localize_all`` uses one
+        self._ground_spectra: dict[tuple[int, float], _Spectra] = {}
 
     def _radius_px(self, resolution_m: float) -> int:
         return int(np.ceil(self.far_m / resolution_m))
@@ -269,6 +330,22 @@ class ClassicalBackend:
             enu_from_px = cv2.invertAffineTransform(px_from_enu)
             self._satellites[key] = _Satellite(spectra, px_from_enu, enu_from_px, scale, resolution_m)
         return self._satellites[key]
+
+    def _lab(self, area: SearchArea, raster_index: int) -> np.ndarray:
+        if raster_index not in self._labs:
+            self._labs[raster_index] = lab_of(area.rasters[raster_index].read_rgb())
+        return self._labs[raster_index]
+
+    def _ground_probability(self, area: SearchArea, raster_index: int, resolution_m: float) -> _Spectra:
+        """The spectra of the ground map's ``P(ground)`` over a raster at a resolution."""
+        key = (raster_index, resolution_m)
+        if key not in self._ground_spectra:
+            probability = self._colours.probability(self._lab(area, raster_index))
+            scale = self._satellite(area, raster_index, resolution_m).scale
+            if abs(scale - 1.0) > 1e-6:
+                probability = cv2.resize(probability, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            self._ground_spectra[key] = _Spectra.of(probability[None], self._radius_px(resolution_m))
+        return self._ground_spectra[key]
 
     def _feature(self, image_rgb: np.ndarray) -> np.ndarray:
         if self.feature == "exg":
@@ -292,15 +369,24 @@ class ClassicalBackend:
         m = cv2.remap(mask.astype(np.float32), col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.999
         return t, m
 
-    def _bevs(self, view: _View, pitches: list[float], resolution_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _bevs(self, view: _View, pitches: list[float], resolution_m: float, free_space: bool) -> list[tuple]:
+        """Per pitch: the BEV's channels, their mask, and with ``free_space`` its occupancy (``_View``)."""
         grid = BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
-        return [view.bev(p, grid) for p in pitches]
+        return [(*view.bev(p, grid), view.occupancy(p, grid, self.building_depth_m) if free_space else None)
+                for p in pitches]  # fmt: skip
 
-    def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float):
-        """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it."""
+    def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float, ground: _Spectra | None = None):
+        """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it. With ``ground``
+        (the ground map's spectra), each BEV's free space is correlated with it too, counting as
+        ``occupancy_weight`` channels in the mean."""
         best = which = None
-        for k, ((bev, mask), heading) in enumerate(itertools.product(bevs, headings)):
+        w = self.occupancy_weight
+        for k, ((bev, mask, free), heading) in enumerate(itertools.product(bevs, headings)):
             ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
+            if ground is not None:
+                ncc = (len(bev) * ncc + w * ground.ncc(*self._template(*free, float(heading), resolution_m))) / (
+                    len(bev) + w
+                )
             if best is None:
                 best, which = np.full_like(ncc, -np.inf), np.zeros(ncc.shape, np.int32)
             better = ncc > best
@@ -308,15 +394,16 @@ class ClassicalBackend:
             np.copyto(best, ncc, where=better)
         return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
 
-    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float]) -> list[_Peak]:
+    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], free_space: bool) -> list[_Peak]:
         """Each cell's best placement at the coarse resolution, best first, one per distinct place."""
         res = self.coarse_resolution_m
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
-        bevs = self._bevs(view, pitches, res)
+        bevs = self._bevs(view, pitches, res, free_space)
         peaks = []
         for k in range(len(area.rasters)):
             sat = self._satellite(area, k, res)
-            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res)
+            ground = self._ground_probability(area, k, res) if free_space else None
+            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res, ground)
             for cell in area.cells:
                 if cell.raster_index != k:
                     continue
@@ -343,7 +430,7 @@ class ClassicalBackend:
                 distinct.append(p)
         return distinct
 
-    def _refine(self, area: SearchArea, view: _View, peak: _Peak) -> _Peak:
+    def _refine(self, area: SearchArea, view: _View, peak: _Peak, free_space: bool) -> _Peak:
         """Full resolution around a coarse peak, one variable at a time: heading +-step by 1 deg at the
         coarse pitch, the refine pitches at that heading, heading +-1 by 0.25 deg; sub-pixel position.
         (Headings and pitches swept jointly took 2.5x as long, for the same best of the top 5 on three
@@ -359,7 +446,11 @@ class ClassicalBackend:
         # the window and one cell around it (for the sub-pixel parabola), with the padded context of each
         off_r, off_c = max(0, r0 - 1), max(0, c0 - 1)
         end_r, end_c = min(rows, r1 + 1), min(cols, c1 + 1)
-        spectra = _Spectra.of_padded(sat.spectra.image[:, off_r : end_r + 2 * pad, off_c : end_c + 2 * pad], pad)
+        crop = np.s_[:, off_r : end_r + 2 * pad, off_c : end_c + 2 * pad]
+        spectra = _Spectra.of_padded(sat.spectra.image[crop], pad)
+        ground = None
+        if free_space:
+            ground = _Spectra.of_padded(self._ground_probability(area, peak.raster_index, res).image[crop], pad)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
         pitch = peak.pitch_deg
         span = self.heading_step_deg
@@ -368,7 +459,8 @@ class ClassicalBackend:
         for heading_offsets_deg, pitch_offsets_deg in stages:
             headings = heading + np.asarray(heading_offsets_deg)
             pitches = [pitch + o for o in pitch_offsets_deg]
-            best, best_h, best_b = self._sweep(spectra, self._bevs(view, pitches, res), headings, res)
+            best, best_h, best_b = self._sweep(spectra, self._bevs(view, pitches, res, free_space), headings, res,
+                                               ground)  # fmt: skip
             inner = np.full(best.shape, -np.inf)
             inner[r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c] = best[
                 r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c
@@ -392,12 +484,11 @@ class ClassicalBackend:
             return None
         return pitch, roll
 
-    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
+    def _prepare(self, query: Query) -> _Prepared | None:
+        """The image as the matcher sees it; None when it cannot be read."""
         image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR)
         if image is None:
-            east_min, east_max, north_min, north_max = area.bounds_enu_m
-            centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, "fallback")
-            return ImageHypotheses(query.stem, (centre,), 0.0, "fallback: image unreadable, site centre", 0.0)
+            return None
         notes = []
         height, width = image.shape[:2]
         k = query.intrinsics
@@ -426,10 +517,91 @@ class ClassicalBackend:
             notes.append("SfM ground rows of another image width: ignored")
         feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
-        coarse = self._coarse_peaks(area, view, pitches)[: self.top_k]
-        fine = sorted((self._refine(area, view, p) for p in coarse), key=lambda p: -p.score)
+        return _Prepared(query.stem, view, pitches, notes)
+
+    def _ground_m2(self, prepared: _Prepared) -> float:
+        """How much ground the view's coarse BEV holds at its middle pitch."""
+        res = self.coarse_resolution_m
+        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, res)
+        _, mask = prepared.view.bev(prepared.pitches[len(prepared.pitches) // 2], grid)
+        return float(mask.sum()) * res * res
+
+    def _match(self, prepared: _Prepared, area: SearchArea, free_space: bool = False) -> tuple[ImageHypotheses, _Peak]:
+        """The coarse sweep, the top-K cells refined; the hypotheses and the top-1 peak."""
+        view, pitches = prepared.view, prepared.pitches
+        coarse = self._coarse_peaks(area, view, pitches, free_space)[: self.top_k]
+        fine = sorted((self._refine(area, view, p, free_space) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
         confidence = float(np.clip((fine[0].score - runner_up) / max(fine[0].score, 1e-6), 0.0, 1.0))
-        status = "ok" if not notes else "; ".join(notes)
-        return ImageHypotheses(query.stem, hyps, pitch_deg=fine[0].pitch_deg, status=status, confidence=confidence)
+        status = "ok" if not prepared.notes else "; ".join(prepared.notes)
+        return ImageHypotheses(prepared.stem, hyps, fine[0].pitch_deg, status, confidence), fine[0]
+
+    def _teach(self, colours: GroundColours, area: SearchArea, view: _View, top: _Peak) -> None:
+        """Add what a view sees at its top-1 pose to the ground map's colours."""
+        k = top.raster_index
+        sat = self._satellite(area, k, float(np.mean(area.rasters[k].gsd_m)))
+        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, sat.resolution_m)
+        _, ground = view.bev(top.pitch_deg, grid)
+        _, seen = view.occupancy(top.pitch_deg, grid, self.building_depth_m)
+        colours.add_view(self._lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg, grid,
+                         ground, seen)  # fmt: skip
+
+    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
+        """One image on its own: the ground texture only (``localize_all`` adds the ground map)."""
+        prepared = self._prepare(query)
+        return _unreadable(query.stem, area) if prepared is None else self._match(prepared, area)[0]
+
+    def localize_all(self, queries: Sequence[Query], area: SearchArea,
+                     progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+        """Every image; with ``ground_map``, those with little ground in view after the others, with the
+        ground map they taught. ``progress`` is called as each image is done."""
+        results: dict[str, ImageHypotheses] = {}
+        waiting: list[tuple[Query, float]] = []
+        colours = GroundColours()
+        for query in queries:
+            prepared = self._prepare(query)
+            if prepared is None:
+                results[query.stem] = _unreadable(query.stem, area)
+            elif self.ground_map and (ground_m2 := self._ground_m2(prepared)) < self.ground_map_below_m2:
+                waiting.append((query, ground_m2))
+                continue
+            else:
+                results[query.stem], top = self._match(prepared, area)
+                if self.ground_map:
+                    self._teach(colours, area, prepared.view, top)
+            progress()
+        self._colours = colours if colours.images >= self.ground_map_min_images else None
+        self._ground_spectra.clear()
+        for query, ground_m2 in waiting:
+            prepared = self._prepare(query)
+            if prepared is None:  # read once already: gone since
+                results[query.stem] = _unreadable(query.stem, area)
+                progress()
+                continue
+            if self._colours is not None:
+                prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view: matched with its free space against "
+                                      f"the ground map of {colours.images} images")  # fmt: skip
+            else:
+                prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view; no ground map (taught by "
+                                      f"{colours.images} images, needs {self.ground_map_min_images})")  # fmt: skip
+            results[query.stem] = self._match(prepared, area, free_space=self._colours is not None)[0]
+            progress()
+        self._colours = None
+        self._ground_spectra.clear()
+        return {q.stem: results[q.stem] for q in queries}
+
+
+@dataclass
+class _Prepared:
+    stem: str
+    view: _View
+    pitches: list[float]
+    notes: list[str]
+
+
+def _unreadable(stem: str, area: SearchArea) -> ImageHypotheses:
+    """The fallback of an image that cannot be read: one hypothesis at the search area's centre."""
+    east_min, east_max, north_min, north_max = area.bounds_enu_m
+    centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, "fallback")
+    return ImageHypotheses(stem, (centre,), 0.0, "fallback: image unreadable, site centre", 0.0)

@@ -105,13 +105,14 @@ def run(
     area = search_area(site, conf)
     _check_coverage(site, area)
     started = time.perf_counter()
-    images = {}
-    for path in tqdm(site.image_paths, desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None):
+    queries = []
+    for path in site.image_paths:
         ref_path = site.reference_paths.get(path.stem)
         meta = read_metadata(ref_path) if ref_path is not None else None
-        query = Query(path.stem, path, meta.intrinsics if meta is not None else None, meta, gravity.get(path.stem),
-                      ground_rows.get(path.stem))  # fmt: skip
-        images[path.stem] = backend.localize(query, area)
+        queries.append(Query(path.stem, path, meta.intrinsics if meta is not None else None, meta,
+                             gravity.get(path.stem), ground_rows.get(path.stem)))  # fmt: skip
+    with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None) as bar:
+        images = backend.localize_all(queries, area, bar.update)
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)

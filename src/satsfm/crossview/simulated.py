@@ -18,12 +18,13 @@ no information; the confidence is a constant 0.5.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pyproj
 
-from satsfm.crossview.backends import Query, SearchArea, register
+from satsfm.crossview.backends import Query, SearchArea, localize_each, register
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
@@ -84,6 +85,10 @@ class SimulatedBackend:
         self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
         self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
         self._motion: RigidMotion2d | None = None
+
+    def localize_all(self, queries: Sequence[Query], area: SearchArea,
+                     progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+        return localize_each(self, queries, area, progress)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         if query.reference is None:
