@@ -40,17 +40,20 @@ Per image (crossview_methods.md sections 2d and 6.3):
    of ground that fits along many buildings: on the six sites below, with under 200 m^2 of ground in the
    coarse BEV the top-1 was within 5 m for 13 of 75 views, with 300 m^2 or more for 101 of 124. So the
    views under ``ground_map_below_m2`` (300 m^2) wait; the others, matched as above, teach the site's
-   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite colours lie under
-   the ground they see, which under the first metres behind their facades); then, if at least
+   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite colours lie under the
+   ground they see, which under the first metres behind their facades); then, if at least
    ``ground_map_min_images`` (5) taught, each waiting view is matched with a third channel, its free
    space (1 on its ground, 0 on the ``building_depth_m``, 4 m, behind the facades that cut it off:
-   ``bev.behind_facades``) against the map's ``P(ground)``, counting as ``occupancy_weight`` (1)
-   channels in the mean. Top-1 / best of the top 5 within 5 m on the six sites: with SfM 131 / 160 ->
-   166 / 201 of 240 (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% / 85%), without
-   SfM (the vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99. Tried: a building depth of 6 m
-   161 / 204; waiting below 400 m^2 168 / 199, below 200 m^2 149 / 187; teaching only from top-1s of
-   confidence >= 0.05 (97% of those within 5 m, against 81% of all) 165 / 203, without SfM 72 / 91: a
-   wrong top-1 is mostly a look-alike, whose ground and buildings lie on ground and buildings too. With
+   ``bev.behind_facades``) against the map's ``P(ground)``, counting as ``occupancy_weight`` (1) channels
+   in the mean. Top-1 / best of the top 5 within 5 m on the six sites: with SfM 131 / 160 -> 166 / 201 of
+   240 (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% / 85%), without SfM (the
+   vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99. Tried: a building depth of 6 m 161 / 204;
+   waiting below 400 m^2 168 / 199, below 200 m^2 149 / 187; teaching only from top-1s of confidence >=
+   0.05 (97% of those within 5 m, against 81% of all) 165 / 203, without SfM 72 / 91: a wrong top-1 is
+   mostly a look-alike, whose ground and buildings lie on ground and buildings too; a second round (the
+   waiting views teaching too, then matched again) on four sites 109 / 124 of 160 against 108 / 125; each
+   cell's colour from its nearest pixel instead of bilinear (a quarter of the memory) 164 / 201, without
+   SfM 78 / 102, but one more demo view lost end to end and the campus-walk test's 5 of 5 became 4. With
    every view matched with the channel (a first pass over all to teach the map), weight 2 was no better
    on four sites, the excess-green index as ``P(ground)`` lost (demo 47.5% / 52.5%), and the buildings'
    true footprints as the map gave the demo 70% / 92.5% (the taught map 77.5% / 82.5%). The colours'
@@ -332,6 +335,7 @@ class ClassicalBackend:
         return self._satellites[key]
 
     def _lab(self, area: SearchArea, raster_index: int) -> np.ndarray:
+        """A raster's Lab colours (``groundmap.lab_of``)."""
         if raster_index not in self._labs:
             self._labs[raster_index] = lab_of(area.rasters[raster_index].read_rgb())
         return self._labs[raster_index]

@@ -7,7 +7,8 @@ facades that cut its ground off, ``bev.behind_facades``). Their colours, pooled 
 ``P(ground | colour)`` for every satellite pixel: a map the matcher correlates the free space of views
 with little ground against (``classical``). Colours are Lab, quantised to ``bins`` levels per axis, of
 the raster lightly blurred (its sensor noise would spread one roof over many bins); a colour neither
-class has seen is 0.5.
+class has seen is 0.5. (On four sites 8 and 24 levels were worse than 16: top-1 within 5 m 98 and 101
+of 160 against 108; so was a 2 px blur of the map, 105.)
 """
 
 from __future__ import annotations
