@@ -53,11 +53,14 @@ Per image (crossview_methods.md sections 2d and 6.3):
    mostly a look-alike, whose ground and buildings lie on ground and buildings too; a second round (the
    waiting views teaching too, then matched again) on four sites 109 / 124 of 160 against 108 / 125; each
    cell's colour from its nearest pixel instead of bilinear (a quarter of the memory) 164 / 201, without
-   SfM 78 / 102, but one more demo view lost end to end and the campus-walk test's 5 of 5 became 4. With
-   every view matched with the channel (a first pass over all to teach the map), weight 2 was no better
-   on four sites, the excess-green index as ``P(ground)`` lost (demo 47.5% / 52.5%), and the buildings'
-   true footprints as the map gave the demo 70% / 92.5% (the taught map 77.5% / 82.5%). The colours'
-   rarity over the whole raster, as a map needing no teaching, found half the roofs at 4% false ground.
+   SfM 78 / 102, but one more demo view lost end to end and the campus-walk test's 5 of 5 became 4; the
+   free space correlated once per heading, at the middle pitch, instead of at each pitch (a waiting view
+   3.0 -> 2.0 s) 163 / 200, but the demo's top-1 75% and its P90 5.91 m against the baseline's 5.75, and
+   the campus-walk test failed. With every view matched with the channel (a first pass over all to teach
+   the map), weight 2 was no better on four sites, the excess-green index as ``P(ground)`` lost (demo
+   47.5% / 52.5%), and the buildings' true footprints as the map gave the demo 70% / 92.5% (the taught
+   map 77.5% / 82.5%). The colours' rarity over the whole raster, as a map needing no teaching, found
+   half the roofs at 4% false ground.
 
 Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
 ``(peak - runner_up) / peak``, clipped to [0, 1].
