@@ -17,6 +17,7 @@ little ground in sight wait for the ground map the others teach and are matched 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import tempfile
 import time
@@ -58,12 +59,10 @@ def main() -> None:
             queries.append(Query(path.stem, path, meta.intrinsics, gravity_pitch_roll_deg=gravity))
             east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
             truth[path.stem] = (east, north, heading)
-        stamps = [time.perf_counter()]
-        results = backend.localize_all(queries, area, lambda: stamps.append(time.perf_counter()))
-        # images report in the order they finish: those that waited for the ground map last
+        stamps = [("", time.perf_counter())]
+        results = backend.localize_all(queries, area, lambda stem: stamps.append((stem, time.perf_counter())))
+        seconds = {stem: t - t_before for (_, t_before), (stem, t) in itertools.pairwise(stamps)}
         waited = {stem for stem, r in results.items() if "m2 of ground in view" in r.status}
-        finished = [stem for stem in results if stem not in waited] + [stem for stem in results if stem in waited]
-        seconds = dict(zip(finished, np.diff(stamps), strict=True))
         errors_m, errors_deg = [], []
         for stem, result in results.items():
             east, north, heading = truth[stem]

@@ -1,5 +1,5 @@
 """The classical matcher recovers a camera on flat textured ground (grass and paving) exactly, whatever the
-heading; its ground mask keeps the ground below a facade."""
+heading; its ground mask keeps the ground below a facade; the ground map finds views that see little ground."""
 
 import cv2
 import numpy as np
@@ -7,11 +7,13 @@ import pytest
 
 from satsfm.crossview.backends import Query, SearchArea, make_backend
 from satsfm.crossview.bev import ground_mask
+from satsfm.crossview.pipeline import CrossviewConfig, search_area
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.raster import GeoRaster
 from satsfm.geo.utm import meridian_convergence_deg
-from satsfm.io.wriva import WrivaIntrinsics
+from satsfm.io.site import load_site
+from satsfm.io.wriva import WrivaIntrinsics, read_metadata
 
 from .test_bev import _ground_image
 
@@ -169,10 +171,6 @@ def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
 def test_the_ground_map_localizes_views_that_see_little_ground(campus_walk):
     """Views of a facade close by see a strip of ground that fits along many buildings; matched after the
     others with their free space against the ground map those taught, they are found."""
-    from satsfm.crossview.pipeline import CrossviewConfig, search_area
-    from satsfm.io.site import load_site
-    from satsfm.io.wriva import read_metadata
-
     site = load_site(campus_walk)
     area = search_area(site, CrossviewConfig())
     queries, truth = [], {}

@@ -82,19 +82,19 @@ class Backend(Protocol):
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
 
     def localize_all(
-        self, queries: Sequence[Query], area: SearchArea, progress: Callable[[], None] = ...
+        self, queries: Sequence[Query], area: SearchArea, progress: Callable[[str], None] = ...
     ) -> dict[str, ImageHypotheses]:
-        """Every query's hypotheses by stem, in the queries' order; ``progress()`` once per image done."""
+        """Every query's hypotheses by stem, in the queries' order; ``progress(stem)`` as each image is done."""
         ...
 
 
 def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea,
-                  progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+                  progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
     """``localize_all`` of a backend whose images do not depend on each other."""
     results = {}
     for query in queries:
         results[query.stem] = backend.localize(query, area)
-        progress()
+        progress(query.stem)
     return results
 
 

@@ -163,12 +163,13 @@ def behind_facades(ground: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     A column without ground has its facade at the bottom row's range. Returns bool (H, W).
     """
     h, w = ground.shape
-    level_from_cam = cam_from_enu_from_heading_pitch_roll(0.0, pitch_deg, roll_deg).T
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ (level_from_cam @ np.linalg.inv(K)).T
-    down = rays[..., 2] < -1e-6
+    # ray(u, v) = M (u, v, 1) in the levelled frame: a column term plus a row term per axis
+    level = cam_from_enu_from_heading_pitch_roll(0.0, pitch_deg, roll_deg).T @ np.linalg.inv(K)
+    u, v = np.arange(w, dtype=np.float64)[None, :], np.arange(h, dtype=np.float64)[:, None]
+    x, y, z = ((level[i, 0] * u + level[i, 2]) + level[i, 1] * v for i in range(3))
+    down = z < -1e-6
     with np.errstate(divide="ignore", invalid="ignore"):
-        range_m = np.where(down, camera_height_m * np.hypot(rays[..., 0], rays[..., 1]) / -rays[..., 2], np.inf)
+        range_m = np.where(down, camera_height_m * np.hypot(x, y) / -z, np.inf)
     top = np.where(ground.any(axis=0), np.argmax(ground, axis=0), h - 1)  # each column's highest ground row
     boundary_m = range_m[top, np.arange(w)]
     facade = top > horizon_rows(K, pitch_deg, roll_deg, w) + 2.0

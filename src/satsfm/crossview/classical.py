@@ -315,6 +315,7 @@ class ClassicalBackend:
         self.ground_map_min_images, self.building_depth_m = ground_map_min_images, building_depth_m
         self.occupancy_weight = occupancy_weight
         self._satellites: dict[tuple[int, float], _Satellite] = {}
+        self._rgbs: dict[int, np.ndarray] = {}
         self._labs: dict[int, np.ndarray] = {}
         self._colours: GroundColours | None = None  # the ground map, while ``localize_all`` uses one
         self._ground_spectra: dict[tuple[int, float], _Spectra] = {}
@@ -322,11 +323,17 @@ class ClassicalBackend:
     def _radius_px(self, resolution_m: float) -> int:
         return int(np.ceil(self.far_m / resolution_m))
 
+    def _rgb(self, area: SearchArea, raster_index: int) -> np.ndarray:
+        """A raster's pixels, read once for every resolution and the ground map."""
+        if raster_index not in self._rgbs:
+            self._rgbs[raster_index] = area.rasters[raster_index].read_rgb()
+        return self._rgbs[raster_index]
+
     def _satellite(self, area: SearchArea, raster_index: int, resolution_m: float) -> _Satellite:
         key = (raster_index, resolution_m)
         if key not in self._satellites:
             raster = area.rasters[raster_index]
-            feature = self._feature(raster.read_rgb())
+            feature = self._feature(self._rgb(area, raster_index))
             scale = float(np.mean(raster.gsd_m)) / resolution_m
             if abs(scale - 1.0) > 1e-6:
                 feature = cv2.resize(feature, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -340,7 +347,7 @@ class ClassicalBackend:
     def _lab(self, area: SearchArea, raster_index: int) -> np.ndarray:
         """A raster's Lab colours (``groundmap.lab_of``)."""
         if raster_index not in self._labs:
-            self._labs[raster_index] = lab_of(area.rasters[raster_index].read_rgb())
+            self._labs[raster_index] = lab_of(self._rgb(area, raster_index))
         return self._labs[raster_index]
 
     def _ground_probability(self, area: SearchArea, raster_index: int, resolution_m: float) -> _Spectra:
@@ -376,9 +383,12 @@ class ClassicalBackend:
         m = cv2.remap(mask.astype(np.float32), col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.999
         return t, m
 
+    def _grid(self, resolution_m: float) -> BevGrid:
+        return BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
+
     def _bevs(self, view: _View, pitches: list[float], resolution_m: float, free_space: bool) -> list[tuple]:
         """Per pitch: the BEV's channels, their mask, and with ``free_space`` its occupancy (``_View``)."""
-        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, resolution_m)
+        grid = self._grid(resolution_m)
         return [(*view.bev(p, grid), view.occupancy(p, grid, self.building_depth_m) if free_space else None)
                 for p in pitches]  # fmt: skip
 
@@ -529,8 +539,7 @@ class ClassicalBackend:
     def _ground_m2(self, prepared: _Prepared) -> float:
         """How much ground the view's coarse BEV holds at its middle pitch."""
         res = self.coarse_resolution_m
-        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, res)
-        _, mask = prepared.view.bev(prepared.pitches[len(prepared.pitches) // 2], grid)
+        _, mask = prepared.view.bev(prepared.pitches[len(prepared.pitches) // 2], self._grid(res))
         return float(mask.sum()) * res * res
 
     def _match(self, prepared: _Prepared, area: SearchArea, free_space: bool = False) -> tuple[ImageHypotheses, _Peak]:
@@ -548,7 +557,7 @@ class ClassicalBackend:
         """Add what a view sees at its top-1 pose to the ground map's colours."""
         k = top.raster_index
         sat = self._satellite(area, k, float(np.mean(area.rasters[k].gsd_m)))
-        grid = BevGrid(self.half_width_m, self.near_m, self.far_m, sat.resolution_m)
+        grid = self._grid(sat.resolution_m)
         _, ground = view.bev(top.pitch_deg, grid)
         _, seen = view.occupancy(top.pitch_deg, grid, self.building_depth_m)
         colours.add_view(self._lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg, grid,
@@ -560,31 +569,35 @@ class ClassicalBackend:
         return _unreadable(query.stem, area) if prepared is None else self._match(prepared, area)[0]
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea,
-                     progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+                     progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
         """Every image; with ``ground_map``, those with little ground in view after the others, with the
-        ground map they taught. ``progress`` is called as each image is done."""
+        ground map they taught. ``progress(stem)`` is called as each image is done."""
         results: dict[str, ImageHypotheses] = {}
+
+        def done(stem: str, result: ImageHypotheses) -> None:
+            results[stem] = result
+            progress(stem)
+
         waiting: list[tuple[Query, float]] = []
         colours = GroundColours()
         for query in queries:
             prepared = self._prepare(query)
             if prepared is None:
-                results[query.stem] = _unreadable(query.stem, area)
+                done(query.stem, _unreadable(query.stem, area))
             elif self.ground_map and (ground_m2 := self._ground_m2(prepared)) < self.ground_map_below_m2:
                 waiting.append((query, ground_m2))
-                continue
             else:
-                results[query.stem], top = self._match(prepared, area)
+                result, top = self._match(prepared, area)
                 if self.ground_map:
                     self._teach(colours, area, prepared.view, top)
-            progress()
+                done(query.stem, result)
         self._colours = colours if colours.images >= self.ground_map_min_images else None
         self._ground_spectra.clear()
         for query, ground_m2 in waiting:
+            # read again rather than held: a view holds its image, feature and BEVs, and a site may have hundreds
             prepared = self._prepare(query)
             if prepared is None:  # read once already: gone since
-                results[query.stem] = _unreadable(query.stem, area)
-                progress()
+                done(query.stem, _unreadable(query.stem, area))
                 continue
             if self._colours is not None:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view: matched with its free space against "
@@ -592,8 +605,7 @@ class ClassicalBackend:
             else:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view; no ground map (taught by "
                                       f"{colours.images} images, needs {self.ground_map_min_images})")  # fmt: skip
-            results[query.stem] = self._match(prepared, area, free_space=self._colours is not None)[0]
-            progress()
+            done(query.stem, self._match(prepared, area, free_space=self._colours is not None)[0])
         self._colours = None
         self._ground_spectra.clear()
         return {q.stem: results[q.stem] for q in queries}

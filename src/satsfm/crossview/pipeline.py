@@ -112,7 +112,7 @@ def run(
         queries.append(Query(path.stem, path, meta.intrinsics if meta is not None else None, meta,
                              gravity.get(path.stem), ground_rows.get(path.stem)))  # fmt: skip
     with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None) as bar:
-        images = backend.localize_all(queries, area, bar.update)
+        images = backend.localize_all(queries, area, lambda stem: bar.update())
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)

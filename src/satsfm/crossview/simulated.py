@@ -87,7 +87,7 @@ class SimulatedBackend:
         self._motion: RigidMotion2d | None = None
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea,
-                     progress: Callable[[], None] = lambda: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+                     progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
         return localize_each(self, queries, area, progress)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
