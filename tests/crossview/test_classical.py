@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from satsfm.crossview.backends import Query, SearchArea, make_backend
-from satsfm.crossview.bev import ground_mask
+from satsfm.crossview.bev import ground_mask, masked_ncc
+from satsfm.crossview.classical import _Spectra
 from satsfm.crossview.pipeline import CrossviewConfig, search_area
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.geo.angles import angle_diff_deg
@@ -191,3 +192,19 @@ def test_the_ground_map_localizes_views_that_see_little_ground(campus_walk):
     assert len(waited) >= 4 and found[True] >= len(waited) - 1 and found[True] >= found[False] + 2  # 5 / 5 vs 3
     for stem in set(truth) - set(waited):  # the others are matched on their ground alone either way
         assert runs[True][stem].hypotheses == runs[False][stem].hypotheses
+
+
+def test_the_fft_ncc_is_the_masked_ncc_at_every_placement():
+    rng = np.random.default_rng(3)
+    image = 50 * cv2.GaussianBlur(rng.normal(size=(2, 57, 51)).transpose(1, 2, 0), (0, 0), 2.0).transpose(2, 0, 1)
+    r = 12
+    spectra = _Spectra.of(image.astype(np.float32), r)  # an FFT shape of odd sides, 81 x 75
+    template = rng.normal(size=(2, 2 * r + 1, 2 * r + 1)).astype(np.float32)
+    rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
+    mask = (rows < -1) & (np.abs(cols) <= -rows)  # a BEV's wedge ahead of the camera
+    ncc = spectra.ncc(template, mask)
+    assert ncc.shape == (57, 51)
+    for row, col in [(0, 0), (28, 25), (56, 50), (10, 40), (50, 5)]:  # at the edges: the reflected context
+        window = spectra.image[:, row : row + 2 * r + 1, col : col + 2 * r + 1]
+        direct = np.mean([masked_ncc(template[c], window[c], mask) for c in range(2)])
+        assert ncc[row, col] == pytest.approx(direct, abs=1e-4)
