@@ -80,14 +80,22 @@ def overhead_to_bev(
     ``px_from_xy`` is the 2x3 affine map from the overhead image's metric frame (x east, y north) to its
     pixel coordinates (pixel centres at integers); ``heading_deg`` is clockwise from that frame's north.
     """
+    col, row = overhead_px_of_cells(px_from_xy, camera_xy, heading_deg, grid)
+    return cv2.remap(overhead.astype(np.float32), col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+
+
+def overhead_px_of_cells(px_from_xy: np.ndarray, camera_xy: tuple[float, float], heading_deg: float,
+                         grid: BevGrid) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Overhead-image pixel coordinates ``(col, row)``, float (rows, cols) each, of the cells of a BEV
+    placed as in ``overhead_to_bev``."""
     xy = grid.cell_xy()
     h = np.radians(heading_deg)
     right, forward = np.array([np.cos(h), -np.sin(h)]), np.array([np.sin(h), np.cos(h)])
     world = np.asarray(camera_xy) + xy[..., :1] * right + xy[..., 1:] * forward
     col = px_from_xy[0, 0] * world[..., 0] + px_from_xy[0, 1] * world[..., 1] + px_from_xy[0, 2]
     row = px_from_xy[1, 0] * world[..., 0] + px_from_xy[1, 1] * world[..., 1] + px_from_xy[1, 2]
-    return cv2.remap(overhead.astype(np.float32), col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+    return col, row
 
 
 def horizon_rows(K: np.ndarray, pitch_deg: float, roll_deg: float, width: int) -> np.ndarray:

@@ -40,14 +40,15 @@ Per image (crossview_methods.md sections 2d and 6.3):
    of ground that fits along many buildings: on the six sites below, with under 200 m^2 of ground in the
    coarse BEV the top-1 was within 5 m for 13 of 75 views, with 300 m^2 or more for 101 of 124. So the
    views under ``ground_map_below_m2`` (300 m^2) wait; the others, matched as above, teach the site's
-   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite colours lie under the
-   ground they see, which under the first metres behind their facades); then, if at least
-   ``ground_map_min_images`` (5) taught, each waiting view is matched with a third channel, its free
-   space (1 on its ground, 0 on the ``building_depth_m``, 4 m, behind the facades that cut it off:
+   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite pixels, and which
+   colours, lie under the ground they see, which under the first metres behind their facades); then, if
+   at least ``ground_map_min_images`` (5) taught, each waiting view is matched with a third channel, its
+   free space (1 on its ground, 0 on the ``building_depth_m``, 4 m, behind the facades that cut it off:
    ``bev.behind_facades``) against the map's ``P(ground)``, counting as ``occupancy_weight`` (1) channels
    in the mean. Top-1 / best of the top 5 within 5 m on the six sites: with SfM 131 / 160 -> 166 / 201 of
-   240 (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% / 85%), without SfM (the
-   vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99. Tried: a building depth of 6 m 161 / 204;
+   240 with the colours alone (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% /
+   85%), -> 182 / 211 with the pixels' sightings too (demo 82.5% / 90%; ``groundmap``); without SfM (the
+   vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99 -> 79 / 101. Tried: a building depth of 6 m 161 / 204;
    waiting below 400 m^2 168 / 199, below 200 m^2 149 / 187; teaching only from top-1s of confidence >=
    0.05 (97% of those within 5 m, against 81% of all) 165 / 203, without SfM 72 / 91: a wrong top-1 is
    mostly a look-alike, whose ground and buildings lie on ground and buildings too; a second round (the
@@ -86,7 +87,7 @@ from satsfm.crossview.bev import (
     highpass,
     with_ground_rows,
 )
-from satsfm.crossview.groundmap import GroundColours, lab_of
+from satsfm.crossview.groundmap import GroundMap, lab_of
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.crossview.vanishing import estimate_vertical
 from satsfm.errors import SatsfmError
@@ -317,7 +318,7 @@ class ClassicalBackend:
         self._satellites: dict[tuple[int, float], _Satellite] = {}
         self._rgbs: dict[int, np.ndarray] = {}
         self._labs: dict[int, np.ndarray] = {}
-        self._colours: GroundColours | None = None  # the ground map, while ``localize_all`` uses one
+        self._ground_map: GroundMap | None = None  # while ``localize_all`` uses one
         self._ground_spectra: dict[tuple[int, float], _Spectra] = {}
 
     def _radius_px(self, resolution_m: float) -> int:
@@ -354,7 +355,7 @@ class ClassicalBackend:
         """The spectra of the ground map's ``P(ground)`` over a raster at a resolution."""
         key = (raster_index, resolution_m)
         if key not in self._ground_spectra:
-            probability = self._colours.probability(self._lab(area, raster_index))
+            probability = self._ground_map.probability(raster_index, self._lab(area, raster_index))
             scale = self._satellite(area, raster_index, resolution_m).scale
             if abs(scale - 1.0) > 1e-6:
                 probability = cv2.resize(probability, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -553,15 +554,15 @@ class ClassicalBackend:
         status = "ok" if not prepared.notes else "; ".join(prepared.notes)
         return ImageHypotheses(prepared.stem, hyps, fine[0].pitch_deg, status, confidence), fine[0]
 
-    def _teach(self, colours: GroundColours, area: SearchArea, view: _View, top: _Peak) -> None:
-        """Add what a view sees at its top-1 pose to the ground map's colours."""
+    def _teach(self, ground_map: GroundMap, area: SearchArea, view: _View, top: _Peak) -> None:
+        """Add what a view sees at its top-1 pose to the ground map."""
         k = top.raster_index
         sat = self._satellite(area, k, float(np.mean(area.rasters[k].gsd_m)))
         grid = self._grid(sat.resolution_m)
         _, ground = view.bev(top.pitch_deg, grid)
         _, seen = view.occupancy(top.pitch_deg, grid, self.building_depth_m)
-        colours.add_view(self._lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg, grid,
-                         ground, seen)  # fmt: skip
+        ground_map.add_view(k, self._lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg,
+                            grid, ground, seen)  # fmt: skip
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         """One image on its own: the ground texture only (``localize_all`` adds the ground map)."""
@@ -579,7 +580,7 @@ class ClassicalBackend:
             progress(stem)
 
         waiting: list[tuple[Query, float]] = []
-        colours = GroundColours()
+        ground_map = GroundMap()
         for query in queries:
             prepared = self._prepare(query)
             if prepared is None:
@@ -589,9 +590,9 @@ class ClassicalBackend:
             else:
                 result, top = self._match(prepared, area)
                 if self.ground_map:
-                    self._teach(colours, area, prepared.view, top)
+                    self._teach(ground_map, area, prepared.view, top)
                 done(query.stem, result)
-        self._colours = colours if colours.images >= self.ground_map_min_images else None
+        self._ground_map = ground_map if ground_map.images >= self.ground_map_min_images else None
         self._ground_spectra.clear()
         for query, ground_m2 in waiting:
             # read again rather than held: a view holds its image, feature and BEVs, and a site may have hundreds
@@ -599,14 +600,14 @@ class ClassicalBackend:
             if prepared is None:  # read once already: gone since
                 done(query.stem, _unreadable(query.stem, area))
                 continue
-            if self._colours is not None:
+            if self._ground_map is not None:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view: matched with its free space against "
-                                      f"the ground map of {colours.images} images")  # fmt: skip
+                                      f"the ground map of {ground_map.images} images")  # fmt: skip
             else:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view; no ground map (taught by "
-                                      f"{colours.images} images, needs {self.ground_map_min_images})")  # fmt: skip
-            done(query.stem, self._match(prepared, area, free_space=self._colours is not None)[0])
-        self._colours = None
+                                      f"{ground_map.images} images, needs {self.ground_map_min_images})")  # fmt: skip
+            done(query.stem, self._match(prepared, area, free_space=self._ground_map is not None)[0])
+        self._ground_map = None
         self._ground_spectra.clear()
         return {q.stem: results[q.stem] for q in queries}
 

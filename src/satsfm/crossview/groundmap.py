@@ -3,12 +3,22 @@ ground images.
 
 A ground image that the ground texture alone localises tells, at its top-1 pose, which satellite pixels
 are open ground (the BEV cells it sees ground in) and which are a building (the first metres behind the
-facades that cut its ground off, ``bev.behind_facades``). Their colours, pooled over such images, give
-``P(ground | colour)`` for every satellite pixel: a map the matcher correlates the free space of views
-with little ground against (``classical``). Colours are Lab, quantised to ``bins`` levels per axis, of
-the raster lightly blurred (its sensor noise would spread one roof over many bins); a colour neither
-class has seen is 0.5. (On four sites 8 and 24 levels were worse than 16: top-1 within 5 m 98 and 101
-of 160 against 108; so was a 2 px blur of the map, 105.)
+facades that cut its ground off, ``bev.behind_facades``). Two things are kept of it: the colours of those
+pixels, pooled over such images into ``P(ground | colour)``, and pixel by pixel how often each was seen
+as ground and as building (8 bytes per raster pixel). A pixel's ``P(ground)`` is its sightings with its
+colour's probability counting as ``colour_weight`` more, ``(n_ground + w P(ground | colour)) /
+(n_ground + n_building + w)``: where the views looked, what they saw; elsewhere, the colour. That map is
+what the matcher correlates the free space of views with little ground against (``classical``).
+
+Top-1 / best of the top 5 within 5 m on the six sites of ``classical``, with SfM: the colours alone 166 /
+201 of 240, with the sightings at ``w`` = 1 177 / 209, at ``w`` = 3 182 / 211; without SfM 73 / 99, 76 /
+97, 79 / 101. On the campus-walk test, whose teachers are right for only 4 of 9 views, ``w`` = 1 lost a
+view that the colours alone found; 3 did not.
+
+Colours are Lab, quantised to ``bins`` levels per axis, of the raster lightly blurred (its sensor noise
+would spread one roof over many bins); a colour neither class has seen is 0.5. (On four sites 8 and 24
+levels were worse than 16: top-1 within 5 m 98 and 101 of 160 against 108; so was a 2 px blur of the
+map, 105.)
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from satsfm.crossview.bev import BevGrid, overhead_to_bev
+from satsfm.crossview.bev import BevGrid, overhead_px_of_cells, overhead_to_bev
 
 
 def lab_of(image_rgb: np.ndarray, blur_px: float = 0.7) -> np.ndarray:
@@ -28,12 +38,15 @@ def lab_of(image_rgb: np.ndarray, blur_px: float = 0.7) -> np.ndarray:
 
 
 @dataclass
-class GroundColours:
-    """Colour histograms of satellite pixels seen as open ground and as buildings."""
+class GroundMap:
+    """Colour histograms of satellite pixels seen as open ground and as buildings, and per raster the
+    sightings of each pixel as either ``(2, H, W)``."""
 
     bins: int = 16
+    colour_weight: float = 3.0
     ground: np.ndarray = field(init=False)
     building: np.ndarray = field(init=False)
+    sightings: dict[int, np.ndarray] = field(default_factory=dict)
     images: int = 0
 
     def __post_init__(self) -> None:
@@ -45,18 +58,33 @@ class GroundColours:
         q = np.clip(lab, 0, 255).astype(np.int64) * self.bins // 256
         return (q[..., 0] * self.bins + q[..., 1]) * self.bins + q[..., 2]
 
-    def add_view(self, lab: np.ndarray, px_from_enu: np.ndarray, east_m: float, north_m: float, heading_deg: float,
-                 grid: BevGrid, ground: np.ndarray, building: np.ndarray) -> None:  # fmt: skip
-        """Count the satellite colours (``lab`` of the raster ``px_from_enu`` maps ENU into) under the cells of
-        a camera's BEV (``grid``; bool masks ``ground`` and ``building`` on it) placed at its pose."""
+    def add_view(self, raster_index: int, lab: np.ndarray, px_from_enu: np.ndarray, east_m: float, north_m: float,
+                 heading_deg: float, grid: BevGrid, ground: np.ndarray, building: np.ndarray) -> None:  # fmt: skip
+        """Count the satellite pixels and their colours (``lab`` of the raster ``px_from_enu`` maps ENU into)
+        under the cells of a camera's BEV (``grid``, at the raster's resolution; bool masks ``ground`` and
+        ``building`` on it) placed at its pose."""
+        building = building & ~ground
         colours = self.index(overhead_to_bev(lab, px_from_enu, (east_m, north_m), heading_deg, grid))
         np.add.at(self.ground, colours[ground], 1.0)
-        np.add.at(self.building, colours[building & ~ground], 1.0)
+        np.add.at(self.building, colours[building], 1.0)
+        height, width = lab.shape[:2]
+        seen = self.sightings.setdefault(raster_index, np.zeros((2, height, width), np.float32))
+        col, row = (np.rint(a).astype(np.int64) for a in overhead_px_of_cells(px_from_enu, (east_m, north_m),
+                                                                              heading_deg, grid))  # fmt: skip
+        inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
+        for k, cells in enumerate((ground & inside, building & inside)):
+            np.add.at(seen[k], (row[cells], col[cells]), 1.0)
         self.images += 1
 
-    def probability(self, lab: np.ndarray) -> np.ndarray:
-        """``P(ground | colour)`` (float32 (H, W)) under equal priors, from the normalised histograms."""
+    def probability(self, raster_index: int, lab: np.ndarray) -> np.ndarray:
+        """``P(ground)`` (float32 (H, W)) of a raster's pixels (its ``lab``): their sightings, and their colour's
+        ``P(ground | colour)`` under equal priors from the normalised histograms (module docstring)."""
         p_ground = self.ground / max(self.ground.sum(), 1.0)
         p_building = self.building / max(self.building.sum(), 1.0)
         table = (p_ground + 1e-4) / (p_ground + p_building + 2e-4)
-        return table[self.index(lab)].astype(np.float32)
+        by_colour = table[self.index(lab)].astype(np.float32)
+        if raster_index not in self.sightings:
+            return by_colour
+        seen_ground, seen_building = self.sightings[raster_index]
+        w = self.colour_weight
+        return (seen_ground + w * by_colour) / (seen_ground + seen_building + w)
