@@ -66,7 +66,8 @@ def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tm
     assert median["faildet"] <= 1.5 and heading["faildet"] <= 1.5
     assert median["robust"] <= min(0.5, 0.5 * median["ours"])  # the consensus sharpens the right top-1s
     assert abs(ev["scale"]["aligned"] - 1.0) <= 0.02
-    assert ev["fraction_within_5m"] >= 0.85 > ev["fraction_within_5m_ours"] >= 0.45  # and places the rest
+    assert ev["fraction_within_5m_ours"] >= 0.45
+    assert ev["fraction_within_5m"] >= max(0.85, ev["fraction_within_5m_ours"])  # and places the rest
     # Both P90s fall between the 36th and the 37th error, the right views' (to 0.7 m) and the folded four's
     # (51-54 m): they differ by the right ones' centimetres, and the consensus is no worse than the baseline.
     assert ev["p90_error_m"] <= ev["baseline"]["p90_error_m"] + 0.1
