@@ -69,8 +69,8 @@ class GroundMap:
         np.add.at(self.building, colours[building], 1.0)
         height, width = lab.shape[:2]
         seen = self.sightings.setdefault(raster_index, np.zeros((2, height, width), np.float32))
-        col, row = (np.rint(a).astype(np.int64) for a in overhead_px_of_cells(px_from_enu, (east_m, north_m),
-                                                                              heading_deg, grid))  # fmt: skip
+        col, row = overhead_px_of_cells(px_from_enu, (east_m, north_m), heading_deg, grid)
+        col, row = np.rint(col).astype(np.int64), np.rint(row).astype(np.int64)  # the pixel each cell falls on
         inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
         for k, cells in enumerate((ground & inside, building & inside)):
             np.add.at(seen[k], (row[cells], col[cells]), 1.0)
