@@ -317,9 +317,7 @@ class ClassicalBackend:
         self.occupancy_weight = occupancy_weight
         self._satellites: dict[tuple[int, float], _Satellite] = {}
         self._rgbs: dict[int, np.ndarray] = {}
-        self._labs: dict[int, np.ndarray] = {}
-        self._ground_map: GroundMap | None = None  # while ``localize_all`` uses one
-        self._ground_spectra: dict[tuple[int, float], _Spectra] = {}
+        self._labs: dict[int, np.ndarray] = {}  # while ``localize_all`` teaches and uses a ground map
 
     def _radius_px(self, resolution_m: float) -> int:
         return int(np.ceil(self.far_m / resolution_m))
@@ -351,16 +349,17 @@ class ClassicalBackend:
             self._labs[raster_index] = lab_of(self._rgb(area, raster_index))
         return self._labs[raster_index]
 
-    def _ground_probability(self, area: SearchArea, raster_index: int, resolution_m: float) -> _Spectra:
+    def _ground_probability(self, ground: _Ground, area: SearchArea, raster_index: int,
+                            resolution_m: float) -> _Spectra:  # fmt: skip
         """The spectra of the ground map's ``P(ground)`` over a raster at a resolution."""
         key = (raster_index, resolution_m)
-        if key not in self._ground_spectra:
-            probability = self._ground_map.probability(raster_index, self._lab(area, raster_index))
+        if key not in ground.spectra:
+            probability = ground.map.probability(raster_index, self._lab(area, raster_index))
             scale = self._satellite(area, raster_index, resolution_m).scale
             if abs(scale - 1.0) > 1e-6:
                 probability = cv2.resize(probability, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            self._ground_spectra[key] = _Spectra.of(probability[None], self._radius_px(resolution_m))
-        return self._ground_spectra[key]
+            ground.spectra[key] = _Spectra.of(probability[None], self._radius_px(resolution_m))
+        return ground.spectra[key]
 
     def _feature(self, image_rgb: np.ndarray) -> np.ndarray:
         if self.feature == "exg":
@@ -412,16 +411,17 @@ class ClassicalBackend:
             np.copyto(best, ncc, where=better)
         return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
 
-    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], free_space: bool) -> list[_Peak]:
-        """Each cell's best placement at the coarse resolution, best first, one per distinct place."""
+    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], ground: _Ground | None) -> list[_Peak]:
+        """Each cell's best placement at the coarse resolution, best first, one per distinct place; with
+        ``ground``, the view's free space matched against that ground map too."""
         res = self.coarse_resolution_m
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
-        bevs = self._bevs(view, pitches, res, free_space)
+        bevs = self._bevs(view, pitches, res, free_space=ground is not None)
         peaks = []
         for k in range(len(area.rasters)):
             sat = self._satellite(area, k, res)
-            ground = self._ground_probability(area, k, res) if free_space else None
-            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res, ground)
+            ground_k = self._ground_probability(ground, area, k, res) if ground is not None else None
+            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res, ground_k)
             for cell in area.cells:
                 if cell.raster_index != k:
                     continue
@@ -448,7 +448,7 @@ class ClassicalBackend:
                 distinct.append(p)
         return distinct
 
-    def _refine(self, area: SearchArea, view: _View, peak: _Peak, free_space: bool) -> _Peak:
+    def _refine(self, area: SearchArea, view: _View, peak: _Peak, ground: _Ground | None) -> _Peak:
         """Full resolution around a coarse peak, one variable at a time: heading +-step by 1 deg at the
         coarse pitch, the refine pitches at that heading, heading +-1 by 0.25 deg; sub-pixel position.
         (Headings and pitches swept jointly took 2.5x as long, for the same best of the top 5 on three
@@ -466,9 +466,10 @@ class ClassicalBackend:
         end_r, end_c = min(rows, r1 + 1), min(cols, c1 + 1)
         crop = np.s_[:, off_r : end_r + 2 * pad, off_c : end_c + 2 * pad]
         spectra = _Spectra.of_padded(sat.spectra.image[crop], pad)
-        ground = None
-        if free_space:
-            ground = _Spectra.of_padded(self._ground_probability(area, peak.raster_index, res).image[crop], pad)
+        ground_crop = None
+        if ground is not None:
+            probability = self._ground_probability(ground, area, peak.raster_index, res)
+            ground_crop = _Spectra.of_padded(probability.image[crop], pad)
         heading = peak.heading_deg - sat.up_azimuth_deg  # relative to the pixel grid's up
         pitch = peak.pitch_deg
         span = self.heading_step_deg
@@ -477,8 +478,8 @@ class ClassicalBackend:
         for heading_offsets_deg, pitch_offsets_deg in stages:
             headings = heading + np.asarray(heading_offsets_deg)
             pitches = [pitch + o for o in pitch_offsets_deg]
-            best, best_h, best_b = self._sweep(spectra, self._bevs(view, pitches, res, free_space), headings, res,
-                                               ground)  # fmt: skip
+            bevs = self._bevs(view, pitches, res, free_space=ground is not None)
+            best, best_h, best_b = self._sweep(spectra, bevs, headings, res, ground_crop)
             inner = np.full(best.shape, -np.inf)
             inner[r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c] = best[
                 r0 - off_r : r1 - off_r, c0 - off_c : c1 - off_c
@@ -543,11 +544,13 @@ class ClassicalBackend:
         _, mask = prepared.view.bev(prepared.pitches[len(prepared.pitches) // 2], self._grid(res))
         return float(mask.sum()) * res * res
 
-    def _match(self, prepared: _Prepared, area: SearchArea, free_space: bool = False) -> tuple[ImageHypotheses, _Peak]:
-        """The coarse sweep, the top-K cells refined; the hypotheses and the top-1 peak."""
+    def _match(self, prepared: _Prepared, area: SearchArea,
+               ground: _Ground | None = None) -> tuple[ImageHypotheses, _Peak]:  # fmt: skip
+        """The coarse sweep, the top-K cells refined (with ``ground``, the free space against that ground map
+        too); the hypotheses and the top-1 peak."""
         view, pitches = prepared.view, prepared.pitches
-        coarse = self._coarse_peaks(area, view, pitches, free_space)[: self.top_k]
-        fine = sorted((self._refine(area, view, p, free_space) for p in coarse), key=lambda p: -p.score)
+        coarse = self._coarse_peaks(area, view, pitches, ground)[: self.top_k]
+        fine = sorted((self._refine(area, view, p, ground) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
         confidence = float(np.clip((fine[0].score - runner_up) / max(fine[0].score, 1e-6), 0.0, 1.0))
@@ -592,24 +595,31 @@ class ClassicalBackend:
                 if self.ground_map:
                     self._teach(ground_map, area, prepared.view, top)
                 done(query.stem, result)
-        self._ground_map = ground_map if ground_map.images >= self.ground_map_min_images else None
-        self._ground_spectra.clear()
+        ground = _Ground(ground_map) if ground_map.images >= self.ground_map_min_images else None
         for query, ground_m2 in waiting:
             # read again rather than held: a view holds its image, feature and BEVs, and a site may have hundreds
             prepared = self._prepare(query)
             if prepared is None:  # read once already: gone since
                 done(query.stem, _unreadable(query.stem, area))
                 continue
-            if self._ground_map is not None:
+            if ground is not None:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view: matched with its free space against "
                                       f"the ground map of {ground_map.images} images")  # fmt: skip
             else:
                 prepared.notes.append(f"{ground_m2:.0f} m2 of ground in view; no ground map (taught by "
                                       f"{ground_map.images} images, needs {self.ground_map_min_images})")  # fmt: skip
-            done(query.stem, self._match(prepared, area, free_space=self._ground_map is not None)[0])
-        self._ground_map = None
-        self._ground_spectra.clear()
+            done(query.stem, self._match(prepared, area, ground)[0])
+        self._labs.clear()  # 12 bytes per raster pixel, needed again only by the next site's ground map
         return {q.stem: results[q.stem] for q in queries}
+
+
+@dataclass
+class _Ground:
+    """A site's ground map while ``localize_all`` matches the waiting views with it, and the spectra of its
+    ``P(ground)`` per raster and resolution as the sweeps ask for them."""
+
+    map: GroundMap
+    spectra: dict[tuple[int, float], _Spectra] = field(default_factory=dict)
 
 
 @dataclass
