@@ -20,8 +20,8 @@ Per image (crossview_methods.md sections 2d and 6.3):
    with the feature alone, 77 / 108 with its high-pass too (71 / 105 with the high-pass alone; on the
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
-   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``): 1.95-2.0 s
-   (2.3-2.7 s searching the pitch), from 1.4-1.5 s with the feature alone out to 30 m.
+   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
+   ``ducc0``): 1.77-1.84 s (1.98-2.20 s with ``scipy.fft``; 1.9 s without SfM).
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -69,13 +69,14 @@ Score: the peak NCC. Confidence of the top-1: how far it stands above the best p
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
+import ducc0.fft as dfft
 import numpy as np
-import scipy.fft as sfft
 
 from satsfm.crossview.backends import Query, SearchArea, register
 from satsfm.crossview.bev import (
@@ -101,15 +102,50 @@ MAX_VANISHING_ROLL_DEG = 15.0
 
 
 @dataclass(frozen=True)
+class _Fourier:
+    """``rfft2`` of each channel of an image ``(C, H, W)`` at the next fast size, for circular correlation."""
+
+    spectra: np.ndarray  # (C, rows, cols // 2 + 1)
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, image: np.ndarray) -> _Fourier:
+        shape = (dfft.good_size(image.shape[1], True), dfft.good_size(image.shape[2], True))
+        padded = np.zeros((len(image), *shape), np.float32)
+        padded[:, : image.shape[1], : image.shape[2]] = image
+        return cls(dfft.r2c(padded, axes=(1, 2)), shape)
+
+    def correlate(self, kernels: np.ndarray, start: int, out_shape: tuple[int, int]) -> np.ndarray:
+        """Each channel circularly correlated with its kernel of ``kernels`` ``(C or 1, k, k)``: the
+        outputs from ``start`` on along each axis, ``out_shape`` of them. The first pass runs over the
+        kernels' rows only, the last over the output rows only."""
+        rows, cols = self.shape
+        count, size = len(kernels), kernels.shape[-1]
+        flipped = np.zeros((count, size, cols), np.float32)
+        flipped[..., :size] = kernels[..., ::-1, ::-1]
+        f_kernels = np.zeros((count, rows, cols // 2 + 1), np.complex64)
+        f_kernels[:, :size] = dfft.r2c(flipped, axes=(2,))
+        dfft.c2c(f_kernels, axes=(1,), out=f_kernels)
+        if f_kernels.shape == self.spectra.shape:
+            product = np.multiply(self.spectra, f_kernels, out=f_kernels)
+        else:
+            product = self.spectra * f_kernels
+        dfft.c2c(product, axes=(1,), forward=False, inorm=2, out=product)
+        columns = product[:, start : start + out_shape[0]]
+        return dfft.c2r(columns, axes=(2,), lastsize=cols, forward=False, inorm=2)[..., start : start + out_shape[1]]
+
+
+@dataclass(frozen=True)
 class _Spectra:
     """An overhead feature image ``(C, H, W)`` with ``pad`` cells (the template radius) of context around
-    it (reflected past a raster's edges), and the FFTs of its channels and then of their squares,
-    ``(2C, rows, cols // 2 + 1)``."""
+    it (reflected past a raster's edges). The FFTs of its channels, and of them and their squares, are
+    taken when first correlated with (of a raster at full resolution, only crops are: ``_refine``).
+    Circular correlation of the next fast size wraps only the outputs of templates reaching past the
+    padded image's end onto those reaching past its start: neither is kept (``ncc``), so no room for
+    the template is added."""
 
     image: np.ndarray  # padded, (C, H + 2 pad, W + 2 pad)
     pad: int
-    shape_fft: tuple[int, int]
-    f_s_s2: np.ndarray
 
     @classmethod
     def of(cls, image: np.ndarray, pad: int) -> _Spectra:
@@ -120,10 +156,17 @@ class _Spectra:
         """From an image that carries ``pad`` cells of context on each side already (a crop of a padded one)."""
         g = np.array(padded, np.float32)
         g -= g.mean(axis=(1, 2), keepdims=True)  # NCC ignores an offset; float32 sums of squares keep their digits
-        # Circular correlation of this size wraps only the outputs of templates reaching past its end onto
-        # those reaching past its start: neither is kept (``ncc``), so no room for the template is added.
-        shape = (sfft.next_fast_len(g.shape[1], real=True), sfft.next_fast_len(g.shape[2], real=True))
-        return cls(g, pad, shape, sfft.rfft2(np.concatenate([g, g * g]), shape))
+        return cls(g, pad)
+
+    @functools.cached_property
+    def fourier_local(self) -> _Fourier:
+        """Of the channels and their squares, for the local sums under a mask."""
+        return _Fourier.of(np.concatenate([self.image, np.square(self.image)]))
+
+    @functools.cached_property
+    def fourier(self) -> _Fourier:
+        """Of the channels (a view of ``fourier_local``)."""
+        return _Fourier(self.fourier_local.spectra[: len(self.image)], self.fourier_local.shape)
 
     def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Masked NCC, the mean over the channels, with the template ``(C, 2r+1, 2r+1)`` centred on every
@@ -137,23 +180,9 @@ class _Spectra:
         if n < 50 or not np.all(energy > 0):
             return np.full((h, w), -1.0)
         t = (t / np.sqrt(energy)).astype(np.float32)  # unit energy
-        size = template.shape[1]
-        rows, cols = self.shape_fft
-        out_rows, out_cols = slice(size - 1, size - 1 + h), slice(size - 1, size - 1 + w)
-
-        def correlation(product: np.ndarray) -> np.ndarray:
-            """irfft2 cropped to the output, its last pass over the output rows only (``product`` is overwritten)."""
-            columns = sfft.ifft(product, axis=-2, overwrite_x=True)[..., out_rows, :]
-            return sfft.irfft(columns, cols, axis=-1)[..., out_cols]
-
-        channels = len(t)
-        # rfft2 of the flipped kernels (correlation), zero-padded to the FFT shape; the first pass over the
-        # kernels' own rows only
-        kernels = np.concatenate([t, m[None]])[..., ::-1, ::-1]
-        f_kernels = sfft.fft(sfft.rfft(kernels, cols, axis=-1), rows, axis=-2, overwrite_x=True)
-        f_t, f_m = f_kernels[:channels], f_kernels[channels:]
-        st = correlation(np.multiply(self.f_s_s2[:channels], f_t, out=f_t))
-        sm, var = np.split(correlation(self.f_s_s2 * f_m), 2)
+        start = template.shape[1] - 1  # the output whose template is centred on the first unpadded pixel
+        st = self.fourier.correlate(t, start, (h, w))
+        sm, var = np.split(self.fourier_local.correlate(m[None], start, (h, w)), 2)
         np.square(sm, out=sm)
         sm /= n
         var -= sm
