@@ -33,7 +33,12 @@ class SfmConfig:
     geo_prune_distance_m: float = 80.0
     """With confident position priors, pairs farther apart than this cannot see the same thing."""
     geo_prune_max_yaw_diff_deg: float = 45.0
-    """With confident heading priors, a verified relative yaw this far from the priors' is a doppelganger."""
+    """With confident heading priors, a verified relative yaw this far from the priors' is a doppelganger.
+    Wide, as the yaw of a pair COLMAP verified by a homography (planar facades, short baselines) is taken
+    from its decomposition: campus, 60 views, the 155 PLANAR pairs under 20 m apart off by 2.8 deg in the
+    median and 24 deg at the 90th percentile (the 128 CALIBRATED ones 0.1 and 1.0 deg). From the essential
+    matrix of the inliers instead: 1.3 and 31 deg, for 15 s more. Look-alikes facing opposite ways are
+    off by about 180 deg either way."""
     geo_prune_min_confidence: float = 0.5
     intrinsics: str = "auto"
     """auto: from reference/ JSON when present, else estimated; reference: required; estimate: ignore JSON."""
