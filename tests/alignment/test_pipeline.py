@@ -1,6 +1,8 @@
 """`satsfm align` end to end: real SfM on a synthetic walk, simulated cross-view hypotheses."""
 
 import json
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,11 +12,13 @@ import pytest
 from satsfm import sfm
 from satsfm.alignment.pipeline import run
 from satsfm.cli import main
+from satsfm.crossview.hypotheses import read_hypotheses, write_hypotheses
 from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.cvgl import score_site
 from satsfm.io.submission import read_predictions
+from satsfm.sfm.submodel import read_submodels
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +69,34 @@ def test_outputs_are_written(aligned_run):
         pose = poses[Path(merged.image(i).name).stem]
         assert np.allclose(merged.image(i).projection_center(), [pose.east_m, pose.north_m, pose.up_m], atol=1e-6)
     assert (out / "export" / "points.ply").stat().st_size > 1000
+
+
+def test_outliers_of_a_submodel_with_an_untrusted_up_are_not_carried(aligned_run, tmp_path):
+    """Images no hypothesis supports stay with their submodel's alignment when its up is trusted, and get
+    their cross-view fallback when it is not (a bent model: its levelled geometry is wrong)."""
+    out, _ = aligned_run
+    hyps = read_hypotheses(out / "crossview" / "hypotheses.json")
+    moved = sorted(Path(n).stem for n in read_submodels(out)[0].names)[:4]
+    images = dict(hyps.images)
+    far_m = [(150.0, 150.0), (-150.0, 100.0), (80.0, -160.0), (-120.0, -140.0)]  # no two agree
+    for stem, (east, north) in zip(moved, far_m, strict=True):
+        far = tuple(replace(h, east_m=east + 7.0 * j, north_m=north) for j, h in enumerate(images[stem].hypotheses))
+        images[stem] = replace(images[stem], hypotheses=far)
+    statuses = {}
+    for tilt_deg in (None, 20.0):
+        run_dir = tmp_path / f"tilt-{tilt_deg}"
+        shutil.copytree(out / "sfm", run_dir / "sfm")
+        write_hypotheses(run_dir / "crossview" / "hypotheses.json", replace(hyps, images=images))
+        if tilt_deg is not None:
+            for path in (run_dir / "sfm").glob("*/submodel.json"):
+                record = json.loads(path.read_text())
+                for im in record["images"]:
+                    im["tilt_deg"] = tilt_deg
+                path.write_text(json.dumps(record))
+        poses = run(run_dir)
+        statuses[tilt_deg] = {stem: poses[stem].status for stem in moved}
+    assert set(statuses[None].values()) == {"aligned-outlier"}
+    assert set(statuses[20.0].values()) == {"crossview-fallback: outlier of a submodel whose up is not trusted"}
 
 
 def test_missing_stages_give_one_line_errors(tmp_path, capsys):

@@ -9,8 +9,9 @@ baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust Sim
 in ``OUT/baseline/submission/<site>/``.
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
-alignment though no hypothesis agrees), ``crossview-fallback`` (not registered, or its submodel is
-unreliable: its top-1 cross-view hypothesis), each with a confidence in [0, 1].
+alignment though no hypothesis agrees), ``crossview-fallback`` (not registered, its submodel is
+unreliable, or it is an outlier of a submodel whose up is not trusted: its top-1 cross-view hypothesis),
+each with a confidence in [0, 1].
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_d
 from satsfm.geo.similarity import Similarity, robust_sim3d
 from satsfm.io.jsonfile import write_json
 from satsfm.io.submission import prediction_from_pose, write_prediction
-from satsfm.sfm.submodel import Submodel, read_submodels
+from satsfm.sfm.submodel import Submodel, has_trusted_up, read_submodels
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +173,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
 
     poses: dict[str, ImagePose] = {}
     placed: list[PlacedPart] = []
+    untrusted: set[str] = set()  # outliers of a submodel whose up is not trusted
     consensus_records, part_records = [], []
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
@@ -190,14 +192,22 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                     "scale": part.similarity.scale, "yaw_deg": part.similarity.yaw_deg,
                     "translation_m": part.similarity.translation.tolist()},
             })  # fmt: skip
-        reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or p.inherited)]
+        # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
+        # not carried with the part that aligned (campus, 60 views: 50 of 60 carried by 10, P90 486 m).
+        carried = has_trusted_up(sub)
+        reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or (p.inherited and carried))]
+        if not carried:
+            untrusted.update(stems[i] for p in parts if p.inherited for i in p.images)
         sub_poses, sub_placed = _poses_of_submodel(sub, recs[sub.id], reliable)
         placed += sub_placed
         for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
     for stem in sorted(hyps.images):
         if stem not in poses:
-            reason = "submodel unreliable" if stem in registered else "not registered by SfM"
+            if stem in untrusted:
+                reason = "outlier of a submodel whose up is not trusted"
+            else:
+                reason = "submodel unreliable" if stem in registered else "not registered by SfM"
             poses[stem] = _fallback(stem, hyps, reason)
 
     site = hyps.site
