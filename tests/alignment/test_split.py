@@ -60,6 +60,11 @@ def test_scattered_bad_hypotheses_stay_with_their_submodel_flagged():
     assert len(parts) == 2 and parts[1].inherited and parts[1].outlier.all()
     assert set(parts[1].images) == set(bad)
     assert parts[1].similarity is parts[0].similarity
+    # a submodel whose levelled geometry is not to be carried (its up untrusted): they get no similarity
+    uncarried = align_with_splits(q, yaw, Hypotheses(en, wrap_deg(hd)), carry_outliers=False)
+    assert [set(p.images) for p in uncarried] == [set(p.images) for p in parts]
+    assert uncarried[1].similarity is None and not uncarried[1].inherited and uncarried[1].outlier.all()
+    assert uncarried[0].similarity.scale == parts[0].similarity.scale
 
 
 def test_a_split_part_that_agrees_only_at_another_scale_keeps_its_parents_similarity():

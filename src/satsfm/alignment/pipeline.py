@@ -173,13 +173,16 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
 
     poses: dict[str, ImagePose] = {}
     placed: list[PlacedPart] = []
-    untrusted: set[str] = set()  # outliers of a submodel whose up is not trusted
+    untrusted: set[str] = set()  # outliers not carried: their submodel's up is not trusted
     consensus_records, part_records = [], []
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
         q = np.array([im.xy for im in sub.images])
         yaw = np.array([im.yaw_deg for im in sub.images])
-        parts = align_with_splits(q, yaw, _hypothesis_arrays(hyps, stems), conf, path=str(sub.id))
+        # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
+        # not carried with the part that aligned (campus, 60 views: 50 of 60 carried by 10, P90 486 m).
+        parts = align_with_splits(q, yaw, _hypothesis_arrays(hyps, stems), conf, path=str(sub.id),
+                                  carry_outliers=has_trusted_up(sub))  # fmt: skip
         head = parts[0]
         consensus_records.append({"submodel": sub.id, "num_images": len(stems), "confidence": head.confidence,
                                   "reliable": head.reason == "ok", "reason": head.reason})  # fmt: skip
@@ -192,12 +195,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                     "scale": part.similarity.scale, "yaw_deg": part.similarity.yaw_deg,
                     "translation_m": part.similarity.translation.tolist()},
             })  # fmt: skip
-        # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
-        # not carried with the part that aligned (campus, 60 views: 50 of 60 carried by 10, P90 486 m).
-        carried = has_trusted_up(sub)
-        reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or (p.inherited and carried))]
-        if not carried:
-            untrusted.update(stems[i] for p in parts if p.inherited for i in p.images)
+        reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or p.inherited)]
+        untrusted.update(stems[i] for p in parts[1:] if p.similarity is None for i in p.images)
         sub_poses, sub_placed = _poses_of_submodel(sub, recs[sub.id], reliable)
         placed += sub_placed
         for pose in sub_poses:

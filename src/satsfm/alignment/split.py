@@ -6,9 +6,11 @@ with a heading that agrees. When at least ``min_outliers_to_split`` (3) images a
 may hold two sub-scenes wrongly glued together (doppelgangers): its outliers become a new part, keeping
 their SfM poses, aligned recursively. A part whose own consensus is reliable, at its parent's scale
 (a piece of the same reconstruction), gets its own similarity; otherwise its images stay with their
-parent's similarity, flagged as outliers. A glued submodel halves the consensus support, so one that is
-weak overall but coherent on enough images (``min_part_inliers``, ``min_part_inlier_fraction``) is
-judged on those alone before splitting. Every split is recorded.
+parent's similarity, flagged as outliers, unless the submodel's levelled geometry is not to be carried
+(``carry_outliers`` off: its up is not trusted, a bent model), when they get none. A glued submodel
+halves the consensus support, so one that is weak overall but coherent on enough images
+(``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. Every
+split is recorded.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ def _same_scale(part: Similarity2d, parent: Similarity2d, conf: AlignConfig) -> 
 
 
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
-                      path: str = "0", depth: int = 0) -> list[AlignedPart]:  # fmt: skip
+                      path: str = "0", depth: int = 0, carry_outliers: bool = True) -> list[AlignedPart]:  # fmt: skip
     """Align a levelled submodel, splitting off outliers recursively (see the module docstring)."""
     conf = conf or AlignConfig()
     images = np.arange(len(q))
@@ -90,14 +92,17 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     split = np.nonzero(outlier)[0]
     parts = [AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))]
     sub_hyps = Hypotheses(hyps.east_north_m[split], hyps.heading_deg[split])
-    for part in align_with_splits(q[split], yaw_deg[split], sub_hyps, conf, f"{path}.1", depth + 1):
+    for part in align_with_splits(q[split], yaw_deg[split], sub_hyps, conf, f"{path}.1", depth + 1, carry_outliers):
         members = split[part.images]
         reason = part.reason
         if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):
             reason = f"scale {part.similarity.scale:.3g} is not the parent's {sim.scale:.3g}"
         if part.similarity is not None and reason == "ok":
             parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", part.outlier))
-        else:  # not a sub-scene of its own: keep the parent's similarity, flagged
+        elif carry_outliers:  # not a sub-scene of its own: keep the parent's similarity, flagged
             parts.append(AlignedPart(part.path, members, sim, result.confidence, f"outliers of {path} ({reason})",
                                      np.ones(len(members), bool), inherited=True))  # fmt: skip
+        else:
+            parts.append(AlignedPart(part.path, members, None, 0.0, f"outliers of {path} ({reason}), not carried",
+                                     np.ones(len(members), bool)))  # fmt: skip
     return parts
