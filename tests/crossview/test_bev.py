@@ -13,6 +13,7 @@ from satsfm.crossview.bev import (
     horizon_rows,
     masked_ncc,
     overhead_to_bev,
+    texture_anisotropy,
     with_ground_rows,
 )
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
@@ -101,6 +102,29 @@ def test_sfm_ground_rows_replace_the_colour_mask_in_their_columns_only():
     assert mask[240:, 300:320].all() and not mask[:240, 300:320].any()
     outside = np.isnan(rows)
     assert np.array_equal(mask[:, outside], colour[:, outside])
+
+
+@pytest.mark.parametrize("roll_deg", [0.0, 25.0])
+def test_texture_anisotropy_is_positive_on_foreshortened_ground_and_near_zero_square_on(roll_deg):
+    """The ground's texture seen from 1.6 m is squeezed across the horizon, the more so the farther it
+    lies; the same texture square on (a facade faced head-on) is not. Rolled, the measure follows the
+    horizon (rolled 25 deg, the far ground measures 3.75 across it, 1.65 across the image's rows)."""
+    texture, px_from_xy = _overhead(seed=4)
+    texture = np.clip(128.0 + 6.0 * (texture - texture.mean()), 0, 255)
+    K = np.array([[457.0, 0, 319.5], [0, 457.0, 239.5], [0, 0, 1]])
+    image = _ground_image(texture, px_from_xy, (0.0, 0.0), 30.0, -8.0, roll_deg, 1.6, K, (640, 480))
+    bgr = cv2.cvtColor(image.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    horizon = horizon_rows(K, -8.0, roll_deg, 640)
+    slope = float(horizon[-1] - horizon[0]) / 639
+    measure = cv2.resize(texture_anisotropy(bgr, slope, (160, 120)), (640, 480), interpolation=cv2.INTER_NEAREST)
+    rows_below = np.arange(480)[:, None] - horizon[None, :]
+    far, near = (rows_below > 15) & (rows_below < 75), rows_below > 200  # about 8-35 m and under 4 m away
+    square_on = cv2.cvtColor(texture[:480, :640].astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    flat = texture_anisotropy(square_on, 0.0, (160, 120))
+    print(f"roll {roll_deg}: anisotropy median far ground {np.median(measure[far]):.2f}, near "
+          f"{np.median(measure[near]):.2f}, square on {np.median(flat):.2f}")  # fmt: skip
+    assert np.median(measure[far]) > 2.5 and np.median(measure[near]) > 0.6
+    assert abs(np.median(flat)) < 0.2
 
 
 def test_excess_green_separates_grass_from_paving_at_any_brightness():

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from satsfm.crossview.backends import Query, SearchArea, make_backend
-from satsfm.crossview.bev import ground_mask, masked_ncc
+from satsfm.crossview.bev import BevGrid, ground_mask, ground_to_bev, masked_ncc
 from satsfm.crossview.classical import _Spectra
 from satsfm.crossview.pipeline import CrossviewConfig, search_area
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.geo.angles import angle_diff_deg
+from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.geo.raster import GeoRaster
 from satsfm.geo.utm import meridian_convergence_deg
 from satsfm.io.site import load_site
@@ -139,6 +140,38 @@ def test_ground_mask_keeps_the_ground_below_a_facade():
     assert mask[:68].mean() < 0.02
 
 
+def test_the_texture_cue_makes_the_ground_mask_more_precise_on_campus_views(campus_walk):
+    """Against the renderer's ground, in the coarse BEV the matcher uses (1 m cells out to 40 m), over the
+    14 campus-walk views at their true pitch and roll: colour alone 0.929 / 0.996 (precision / recall),
+    with the texture's anisotropy 0.976 / 0.998."""
+    from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene
+    from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
+
+    record, conf = load_site_record(campus_walk)
+    renderer = Renderer(make_scene(conf), GROUND_SUN)
+    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
+    K_walk = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
+    grid = BevGrid(30.0, 3.0, 40.0, 1.0)
+    counts = {0.0: np.zeros(3), 1.0: np.zeros(3)}  # true, false, missed ground cells
+    for stem, im in record["images"].items():
+        image = cv2.imread(str(campus_walk / "ground" / f"{stem}.jpg"))
+        cam_from_grid = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
+        truth = renderer.render(camera, cam_from_grid, np.array(im["center_grid_m"])).instance == INSTANCE_GROUND
+        args = (K_walk, im["pitch_deg"], im["roll_deg"], conf.camera_height_m, grid)
+        truth_bev, inside = ground_to_bev(truth.astype(np.float32), *args)
+        truth_bev = inside & (truth_bev > 0.5)
+        for weight, c in counts.items():
+            mask = ground_mask(image, K_walk, im["pitch_deg"], im["roll_deg"], texture_weight=weight)
+            mask_bev = inside & (ground_to_bev(mask.astype(np.float32), *args)[0] > 0.5)
+            c += [(mask_bev & truth_bev).sum(), (mask_bev & ~truth_bev).sum(), (~mask_bev & truth_bev).sum()]
+    precision = {w: c[0] / (c[0] + c[1]) for w, c in counts.items()}
+    recall = {w: c[0] / (c[0] + c[2]) for w, c in counts.items()}
+    print(f"BEV ground cells, precision / recall: colour {precision[0.0]:.3f} / {recall[0.0]:.3f}, with the texture "
+          f"{precision[1.0]:.3f} / {recall[1.0]:.3f}")  # fmt: skip
+    assert precision[1.0] >= 0.96 and precision[1.0] >= precision[0.0] + 0.03
+    assert recall[1.0] >= 0.99
+
+
 def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_path):
     area, pitch_deg = plane[-1], -6.0
     path, east, north, _, _ = _photo(plane, tmp_path, -5.0, 6.0, 127.0, pitch_deg)
@@ -189,7 +222,7 @@ def test_the_ground_map_localizes_views_that_see_little_ground(campus_walk):
     found = {on: within_5m(runs[on], waited) for on in (True, False)}
     print(f"\n{len(waited)} of {len(queries)} views waited for the ground map; within 5 m with it {found[True]}, "
           f"alone {found[False]}")  # fmt: skip
-    assert len(waited) >= 4 and found[True] >= len(waited) - 1 and found[True] >= found[False] + 2  # 5 / 5 vs 3
+    assert len(waited) >= 4 and found[True] >= len(waited) - 1 and found[True] >= found[False] + 2  # 5 of 6 vs 3
     for stem in set(truth) - set(waited):  # the others are matched on their ground alone either way
         assert runs[True][stem].hypotheses == runs[False][stem].hypotheses
 

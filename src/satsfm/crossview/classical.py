@@ -7,8 +7,12 @@ Per image (crossview_methods.md sections 2d and 6.3):
    (``satsfm.crossview.vanishing``) where the facades show one, else each of a few candidate pitches;
    without SfM, top-1 / best of the top 5 within 5 m on the six sites below: 63 / 77 of 240 with the
    vanishing point, 14 / 23 with the candidate pitches alone), masked
-   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``;
-   in the columns where SfM saw facades meet the ground, below them instead: ``satsfm.sfm.ground``).
+   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``:
+   colour and the texture's foreshortening; in the columns where SfM saw facades meet the ground, below
+   them instead: ``satsfm.sfm.ground``). The texture cue and finer colour bins (32 levels, was 16) took
+   the six sites' top-1 / best of the top 5 within 5 m from 182 / 211 to 190 / 218 of 240 with SfM, from
+   79 / 101 to 145 / 172 without; with the vanishing point's pitch also tried 0.5 and 1 deg either side
+   (``vanishing_pitch_offsets_deg``) 151 / 183 (1 deg either side alone: 119 / 152).
    The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
    keeps its contrast across the sun and colour change between ground photo and ortho, where gray
    levels do not), or gray levels. A second channel is its high-pass (less a Gaussian blur of
@@ -21,7 +25,9 @@ Per image (crossview_methods.md sections 2d and 6.3):
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
    image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``): 1.77-1.84 s (1.98-2.20 s with ``scipy.fft``; 1.9 s without SfM).
+   ``ducc0``), a view matched on its ground alone: 1.87-1.91 s (1.77-1.84 s when the colour-only mask
+   left a fifth of the templates too little ground to correlate; 1.98-2.20 s with ``scipy.fft``; 3.4 s
+   without SfM, five pitches about the vanishing point's).
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -311,6 +317,7 @@ class ClassicalBackend:
                  default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
                  fine_radius_m: float = 4.0, feature: str = "exg",
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
+                 vanishing_pitch_offsets_deg: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0),
                  refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5),
                  highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True, ground_map: bool = True,
                  ground_map_below_m2: float = 300.0, ground_map_min_images: int = 5,
@@ -323,7 +330,9 @@ class ClassicalBackend:
         ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
         ``refine_pitch_offsets_deg``. (The SfM pitch alone in the coarse sweep, a third of its time, gave
         the same 131 / 160 on the six sites of the module docstring, but 7 / 10 against 12 / 16 on
-        degraded step 4, whose SfM is the poorest.)
+        degraded step 4, whose SfM is the poorest.) A vanishing point's pitch is rougher (90th
+        percentile 0.7-2.2 deg off), so the coarse sweep tries it plus each of the wider
+        ``vanishing_pitch_offsets_deg``.
         ``ground_map``: in ``localize_all``, views whose BEV holds less than ``ground_map_below_m2`` of ground
         wait until the others have taught the site's ground map (``satsfm.crossview.groundmap``; at least
         ``ground_map_min_images`` of them, else the waiting views are matched alone), then are matched with
@@ -334,6 +343,7 @@ class ClassicalBackend:
             raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
         self.feature, self.highpass_sigma_m = feature, highpass_sigma_m
         self.gravity_pitch_offsets_deg = tuple(gravity_pitch_offsets_deg)
+        self.vanishing_pitch_offsets_deg = tuple(vanishing_pitch_offsets_deg)
         self.refine_pitch_offsets_deg = tuple(refine_pitch_offsets_deg)
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
         self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
@@ -553,7 +563,7 @@ class ClassicalBackend:
             pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
         elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
             pitch, roll = vertical
-            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+            pitches = [pitch + o for o in self.vanishing_pitch_offsets_deg]
             notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
         else:
             pitches, roll = list(self.pitch_candidates_deg), 0.0
