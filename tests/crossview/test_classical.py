@@ -150,18 +150,17 @@ def test_the_texture_cue_makes_the_ground_mask_more_precise_on_campus_views(camp
     record, conf = load_site_record(campus_walk)
     renderer = Renderer(make_scene(conf), GROUND_SUN)
     camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
-    K_walk = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
     grid = BevGrid(30.0, 3.0, 40.0, 1.0)
     counts = {0.0: np.zeros(3), 1.0: np.zeros(3)}  # true, false, missed ground cells
     for stem, im in record["images"].items():
         image = cv2.imread(str(campus_walk / "ground" / f"{stem}.jpg"))
         cam_from_grid = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
         truth = renderer.render(camera, cam_from_grid, np.array(im["center_grid_m"])).instance == INSTANCE_GROUND
-        args = (K_walk, im["pitch_deg"], im["roll_deg"], conf.camera_height_m, grid)
+        args = (camera.camera_matrix, im["pitch_deg"], im["roll_deg"], conf.camera_height_m, grid)
         truth_bev, inside = ground_to_bev(truth.astype(np.float32), *args)
         truth_bev = inside & (truth_bev > 0.5)
         for weight, c in counts.items():
-            mask = ground_mask(image, K_walk, im["pitch_deg"], im["roll_deg"], texture_weight=weight)
+            mask = ground_mask(image, camera.camera_matrix, im["pitch_deg"], im["roll_deg"], texture_weight=weight)
             mask_bev = inside & (ground_to_bev(mask.astype(np.float32), *args)[0] > 0.5)
             c += [(mask_bev & truth_bev).sum(), (mask_bev & ~truth_bev).sum(), (~mask_bev & truth_bev).sum()]
     precision = {w: c[0] / (c[0] + c[1]) for w, c in counts.items()}

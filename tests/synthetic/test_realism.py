@@ -43,10 +43,6 @@ def _gray(path: Path) -> np.ndarray:
     return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2GRAY)
 
 
-def _intrinsic_matrix(camera: PinholeCamera) -> np.ndarray:
-    return np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
-
-
 def test_bev_of_ground_image_matches_ortho_at_the_true_pose(campus_site):
     """Masked NCC of a ground image's BEV against the ortho: true pose vs 5 m and 45 deg off."""
     record, conf = load_site_record(campus_site)
@@ -63,7 +59,7 @@ def test_bev_of_ground_image_matches_ortho_at_the_true_pose(campus_site):
         R = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
         ground_mask = (renderer.render(camera, R, c).instance == INSTANCE_GROUND).astype(np.float32)
         image = _gray(campus_site / "ground" / f"{stem}.jpg").astype(np.float32)
-        args = (_intrinsic_matrix(camera), im["pitch_deg"], im["roll_deg"], c[2], grid)
+        args = (camera.camera_matrix, im["pitch_deg"], im["roll_deg"], c[2], grid)
         bev, valid = ground_to_bev(image, *args)
         mask = valid & (ground_to_bev(ground_mask, *args)[0] > 0.99)
 

@@ -47,6 +47,11 @@ class PinholeCamera:
         f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
         return cls(width, height, f, f, width / 2.0 - 0.5, height / 2.0 - 0.5)
 
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """The 3x3 pinhole matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
 
 @dataclass
 class RenderResult:
