@@ -132,9 +132,24 @@ def texture_anisotropy(image_bgr: np.ndarray, horizon_slope: float, size: tuple[
     return cv2.resize(np.log((e_across + floor) / (e_along + floor)), size, interpolation=cv2.INTER_AREA)
 
 
+def _work_size(image: np.ndarray, work_width: int) -> tuple[int, int]:
+    """(width, height) of the reduced copy ``ground_mask`` works on."""
+    h, w = image.shape[:2]
+    return work_width, max(8, round(h * work_width / w))
+
+
+def ground_texture(image_bgr: np.ndarray, K: np.ndarray, roll_deg: float, work_width: int = 160) -> np.ndarray:
+    """``texture_anisotropy`` of an image on ``ground_mask``'s reduced copy. The horizon's slope depends on
+    the roll alone, so a view tried at several pitches takes this once (``ground_mask``'s ``texture``)."""
+    size = _work_size(image_bgr, work_width)
+    horizon = horizon_rows(np.diag([size[0] / image_bgr.shape[1]] * 2 + [1.0]) @ K, 0.0, roll_deg, size[0])
+    return texture_anisotropy(image_bgr, float(horizon[-1] - horizon[0]) / max(size[0] - 1, 1), size)
+
+
 def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg: float, *,
                 seed_fraction: float = 0.15, bins: int = 32, ground_bias: float = 1.0, texture_weight: float = 1.0,
-                texture_threshold: float = 0.6, work_width: int = 160) -> np.ndarray:  # fmt: skip
+                texture_threshold: float = 0.6, texture: np.ndarray | None = None,
+                work_width: int = 160) -> np.ndarray:  # fmt: skip
     """Training-free guess of which pixels see the ground, for an upright camera of known pitch and roll.
 
     Everything above the horizon is not ground, and anything standing taller than the camera reaches
@@ -145,7 +160,8 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     anisotropy ``a`` (``texture_anisotropy``: ground is foreshortened, facades are not), plus
     ``ground_bias`` (colours in neither model lean to ground); each column is ground from the bottom edge
     up to the row that maximises the score summed below it (a free-space boundary: ground never lies
-    above a facade in a column). Returns bool (H, W).
+    above a facade in a column). ``texture``: ``ground_texture`` of the image, when the caller has it.
+    Returns bool (H, W).
 
     Measured in the coarse BEV (1 m cells out to 40 m, where the matcher uses it) against the renderer's
     ground, at the true pitch and roll, precision / recall of the ground cells over three 40-image
@@ -161,7 +177,7 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     """
     h, w = image_bgr.shape[:2]
     scale = work_width / w
-    work_height = max(8, round(h * scale))
+    work_height = _work_size(image_bgr, work_width)[1]
     small = cv2.resize(image_bgr, (work_width, work_height), interpolation=cv2.INTER_AREA)
     horizon = horizon_rows(np.diag([scale, scale, 1.0]) @ K, pitch_deg, roll_deg, work_width)
     rows = np.arange(work_height)[:, None]
@@ -176,8 +192,7 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     p_above = np.bincount(flat[above], minlength=bins**3) / max(above.sum(), 1)
     score = np.log((p_ground[flat] + 1e-3) / (p_above[flat] + 1e-3)) + ground_bias
     if texture_weight:
-        slope = float(horizon[-1] - horizon[0]) / max(work_width - 1, 1)
-        anisotropy = texture_anisotropy(image_bgr, slope, (work_width, work_height))
+        anisotropy = ground_texture(image_bgr, K, roll_deg, work_width) if texture is None else texture
         score += texture_weight * np.clip(anisotropy - texture_threshold, -1.0, 1.0)
     below = np.cumsum(np.where(above, 0.0, score)[::-1], axis=0)[::-1]  # score summed from each row down
     below[above] = -np.inf

@@ -90,6 +90,7 @@ from satsfm.crossview.bev import (
     behind_facades,
     excess_green,
     ground_mask,
+    ground_texture,
     ground_to_bev,
     highpass,
     with_ground_rows,
@@ -273,10 +274,15 @@ class _View:
     _bevs: dict[tuple[float, BevGrid], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     _occupancies: dict[tuple[float, BevGrid, float], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
+    @functools.cached_property
+    def texture(self) -> np.ndarray:
+        """The ground mask's texture cue, the same at every pitch (``bev.ground_texture``)."""
+        return ground_texture(self.image_bgr, self.K, self.roll_deg)
+
     def ground(self, pitch_deg: float) -> np.ndarray:
         """The pixels that look like ground (bool (H, W)), SfM's ground rows where it has them."""
         if pitch_deg not in self._grounds:
-            mask = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg)
+            mask = ground_mask(self.image_bgr, self.K, pitch_deg, self.roll_deg, texture=self.texture)
             if self.ground_rows_px is not None:
                 mask = with_ground_rows(mask, self.ground_rows_px, self.K, pitch_deg, self.roll_deg)
             self._grounds[pitch_deg] = mask
