@@ -3,8 +3,10 @@ area at 0.5 m, and its accuracy on the same synthetic campus images.
 
 Run by hand (not a test):
 
-    OMP_NUM_THREADS=1 python benchmarks/crossview_bench.py [--images 6] [--gravity] [--no-ground-map]
-        [--out bench.json]
+    OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/crossview_bench.py [--images 6] [--gravity]
+        [--no-ground-map] [--out bench.json]
+
+(``taskset`` keeps OpenCV's threads on the one core too.)
 
 Without ``--gravity`` the matcher has no SfM: pitch and roll from the vertical vanishing point, or its
 candidate pitches where none is found; with it, each image gets its true pitch and roll, as an SfM
@@ -59,9 +61,12 @@ def main() -> None:
             queries.append(Query(path.stem, path, meta.intrinsics, gravity_pitch_roll_deg=gravity))
             east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
             truth[path.stem] = (east, north, heading)
-        stamps = [("", time.perf_counter())]
-        results = backend.localize_all(queries, area, lambda stem: stamps.append((stem, time.perf_counter())))
-        seconds = {stem: t - t_before for (_, t_before), (stem, t) in itertools.pairwise(stamps)}
+        stamps = [("", time.perf_counter(), time.process_time())]
+        results = backend.localize_all(
+            queries, area, lambda stem: stamps.append((stem, time.perf_counter(), time.process_time()))
+        )
+        seconds = {stem: t - t_before for (_, t_before, _), (stem, t, _) in itertools.pairwise(stamps)}
+        cpu_seconds = {stem: c - c_before for (_, _, c_before), (stem, _, c) in itertools.pairwise(stamps)}
         waited = {stem for stem, r in results.items() if "m2 of ground in view" in r.status}
         errors_m, errors_deg = [], []
         for stem, result in results.items():
@@ -71,6 +76,8 @@ def main() -> None:
             errors_deg.append(abs(float(angle_diff_deg(top.heading_deg, heading))))
     waiting_s = [seconds[stem] for stem in waited]
     alone_s = [seconds[stem] for stem in results if stem not in waited]
+    cpu_alone_s = [cpu_seconds[stem] for stem in results if stem not in waited]
+    cpu_waiting_s = [cpu_seconds[stem] for stem in waited]
     figures = {
         "search_area_m": 420,
         "gravity": args.gravity,
@@ -81,6 +88,10 @@ def main() -> None:
         "seconds_per_image_max": float(np.max(alone_s)) if alone_s else None,
         "images_waiting_for_the_ground_map": len(waiting_s),
         "seconds_waiting_images_median": float(np.median(waiting_s)) if waiting_s else None,
+        # CPU time of this process: what the machine's other load does not stretch (OpenCV's own threads add to it)
+        "cpu_seconds_per_image_mean": float(np.mean(list(cpu_seconds.values()))),
+        "cpu_seconds_per_image_median": float(np.median(cpu_alone_s)) if cpu_alone_s else None,
+        "cpu_seconds_waiting_images_median": float(np.median(cpu_waiting_s)) if cpu_waiting_s else None,
         "top1_error_m_median": float(np.median(errors_m)),
         "top1_heading_error_deg_median": float(np.median(errors_deg)),
         "within_5m": float(np.mean(np.array(errors_m) < 5.0)),

@@ -7,7 +7,7 @@ import pytest
 
 from satsfm.crossview.backends import Query, SearchArea, make_backend
 from satsfm.crossview.bev import BevGrid, ground_mask, ground_to_bev, masked_ncc
-from satsfm.crossview.classical import _Spectra
+from satsfm.crossview.classical import _quarter_turns, _Spectra, _Template
 from satsfm.crossview.pipeline import CrossviewConfig, search_area
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.geo.angles import angle_diff_deg
@@ -234,9 +234,32 @@ def test_the_fft_ncc_is_the_masked_ncc_at_every_placement():
     template = rng.normal(size=(2, 2 * r + 1, 2 * r + 1)).astype(np.float32)
     rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
     mask = (rows < -1) & (np.abs(cols) <= -rows)  # a BEV's wedge ahead of the camera
-    ncc = spectra.ncc(template, mask)
+    ncc = spectra.ncc(_Template.of(template, mask))
     assert ncc.shape == (57, 51)
     for row, col in [(0, 0), (28, 25), (56, 50), (10, 40), (50, 5)]:  # at the edges: the reflected context
         window = spectra.image[:, row : row + 2 * r + 1, col : col + 2 * r + 1]
         direct = np.mean([masked_ncc(template[c], window[c], mask) for c in range(2)])
         assert ncc[row, col] == pytest.approx(direct, abs=1e-4)
+
+
+def test_a_template_turned_by_quarter_turns_is_correlated_exactly():
+    rng = np.random.default_rng(4)
+    image = 50 * cv2.GaussianBlur(rng.normal(size=(2, 57, 51)).transpose(1, 2, 0), (0, 0), 2.0).transpose(2, 0, 1)
+    r = 12
+    spectra = _Spectra.of(image.astype(np.float32), r)  # not square: a quarter turn swaps its sides
+    template = rng.normal(size=(2, 2 * r + 1, 2 * r + 1)).astype(np.float32)
+    rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
+    mask = (rows < -1) & (np.abs(cols) <= -rows) & (cols < 4)  # a wedge with no symmetry
+    unturned = _Template.of(template, mask)
+    for q in range(1, 4):  # turned clockwise, as a heading 90 q deg on
+        direct = spectra.ncc(_Template.of(np.rot90(template, -q, axes=(1, 2)), np.rot90(mask, -q)))
+        turned = spectra.ncc(unturned, q)
+        assert turned.shape == direct.shape == (57, 51)
+        assert np.abs(turned - direct).max() < 1e-5
+        assert np.abs(turned - spectra.ncc(unturned)).max() > 0.1  # the turn matters
+
+
+def test_headings_a_quarter_turn_apart_share_a_template():
+    groups = dict(_quarter_turns(np.arange(0.0, 360.0, 5.0)))
+    assert len(groups) == 18 and groups[5.0] == [(1, 0), (19, 1), (37, 2), (55, 3)]
+    assert _quarter_turns([37.0, 38.0, 127.0, -53.0]) == [(37.0, [(0, 0), (2, 1), (3, 3)]), (38.0, [(1, 0)])]

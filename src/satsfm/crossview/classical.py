@@ -25,14 +25,23 @@ Per image (crossview_methods.md sections 2d and 6.3):
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
    image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``), a view matched on its ground alone: 1.87-1.91 s (1.77-1.84 s when the colour-only mask
-   left a fifth of the templates too little ground to correlate; 1.98-2.20 s with ``scipy.fft``; 3.4 s
-   without SfM, five pitches about the vanishing point's).
+   ``ducc0``, pinned to one core), a view matched on its ground alone: 2.12-2.54 s, 2.51-2.62 s before
+   headings 90 deg apart shared a template (in the same session: this machine's speed drifts 10-30%;
+   unpinned in an earlier session 1.87-1.91 s, 1.77-1.84 s when the colour-only mask left a fifth of the
+   templates too little ground to correlate, 1.98-2.20 s with ``scipy.fft``); 3.03 s without SfM
+   (3.71 s before), five pitches about the vanishing point's.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
    sqrt(((S^2 * M)(t) - (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster
-   and resolution.
+   and resolution, and per quarter turn: headings 90 deg apart share one template and its spectra, the
+   satellite turned the other way (exact, the hypotheses within 1e-6 m and deg; 15-17% off the time per
+   image in ``benchmarks/crossview_bench.py --gravity``, 12% on the demo site's first 12 views). Not
+   kept, for what they lost on the six sites below (top-1 / best of the top 5 within 5 m, 190 / 218 of
+   240 at the time): the denominator's local sums at half resolution (2x2 blocks; 36% off a coarse
+   correlation) 187 / 209, for the ground map's channel alone 186 / 213; a coarse resolution of 1.25 m
+   160 / 174, 1.5 m 130 / 145; the SfM pitch +-0.25 deg in the coarse sweep instead of -0.5, 0, 0.5
+   179 / 204, +-0.4 deg 138 / 162.
 3. Coarse retrieval: the sweep at a reduced resolution over the whole raster, each 70 m cell ranked by
    its best NCC; the top-K cells with distinct peaks go on.
 4. Fine: in each retrieved cell, at full resolution, the heading around the coarse one, then the pitch,
@@ -76,7 +85,6 @@ Score: the peak NCC. Confidence of the top-1: how far it stands above the best p
 from __future__ import annotations
 
 import functools
-import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -122,37 +130,73 @@ class _Fourier:
         padded[:, : image.shape[1], : image.shape[2]] = image
         return cls(dfft.r2c(padded, axes=(1, 2)), shape)
 
-    def correlate(self, kernels: np.ndarray, start: int, out_shape: tuple[int, int]) -> np.ndarray:
-        """Each channel circularly correlated with its kernel of ``kernels`` ``(C or 1, k, k)``: the
-        outputs from ``start`` on along each axis, ``out_shape`` of them. The first pass runs over the
-        kernels' rows only, the last over the output rows only."""
+    def kernel_spectra(self, kernels: np.ndarray) -> np.ndarray:
+        """The spectra of ``kernels`` ``(N, k, k)`` turned by 180 deg, for correlation by a product with
+        ``spectra``. The first pass runs over the kernels' rows only."""
         rows, cols = self.shape
         count, size = len(kernels), kernels.shape[-1]
         flipped = np.zeros((count, size, cols), np.float32)
         flipped[..., :size] = kernels[..., ::-1, ::-1]
         f_kernels = np.zeros((count, rows, cols // 2 + 1), np.complex64)
         f_kernels[:, :size] = dfft.r2c(flipped, axes=(2,))
-        dfft.c2c(f_kernels, axes=(1,), out=f_kernels)
-        if f_kernels.shape == self.spectra.shape:
-            product = np.multiply(self.spectra, f_kernels, out=f_kernels)
-        else:
-            product = self.spectra * f_kernels
-        dfft.c2c(product, axes=(1,), forward=False, inorm=2, out=product)
-        columns = product[:, start : start + out_shape[0]]
-        return dfft.c2r(columns, axes=(2,), lastsize=cols, forward=False, inorm=2)[..., start : start + out_shape[1]]
+        return dfft.c2c(f_kernels, axes=(1,), out=f_kernels)
+
+    def inverse(self, products: np.ndarray, start: int, out_shape: tuple[int, int]) -> np.ndarray:
+        """The correlations of the spectra ``products`` ``(N, rows, cols // 2 + 1)`` (overwritten): the
+        outputs from ``start`` on along each axis, ``out_shape`` of them. The last pass runs over the
+        output rows only."""
+        dfft.c2c(products, axes=(1,), forward=False, inorm=2, out=products)
+        columns = products[:, start : start + out_shape[0]]
+        return dfft.c2r(columns, axes=(2,), lastsize=self.shape[1], forward=False, inorm=2)[
+            ..., start : start + out_shape[1]
+        ]
+
+
+@dataclass
+class _Template:
+    """A template ``(C, k, k)`` and its mask ready to correlate: each channel zero-mean and of unit energy
+    under the mask, stacked with the mask (``kernels``, ``(C + 1, k, k)``); their spectra per FFT shape
+    as correlations ask for them."""
+
+    kernels: np.ndarray
+    n: float  # cells under the mask
+    _spectra: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, template: np.ndarray, mask: np.ndarray) -> _Template | None:
+        """None when the mask holds under 50 cells or a channel is flat under it: no NCC to take."""
+        n = float(np.count_nonzero(mask))
+        if n < 50:
+            return None
+        m = mask.astype(np.float32)
+        mean = (template * m).sum(axis=(1, 2), keepdims=True) / n
+        t = (template - mean) * m
+        energy = np.square(t, dtype=np.float64).sum(axis=(1, 2), keepdims=True)
+        if not np.all(energy > 0):
+            return None
+        kernels = np.empty((len(template) + 1, *m.shape), np.float32)
+        kernels[:-1] = t / np.sqrt(energy)
+        kernels[-1] = m
+        return cls(kernels, n)
+
+    def spectra(self, fourier: _Fourier) -> np.ndarray:
+        if fourier.shape not in self._spectra:
+            self._spectra[fourier.shape] = fourier.kernel_spectra(self.kernels)
+        return self._spectra[fourier.shape]
 
 
 @dataclass(frozen=True)
 class _Spectra:
     """An overhead feature image ``(C, H, W)`` with ``pad`` cells (the template radius) of context around
-    it (reflected past a raster's edges). The FFTs of its channels, and of them and their squares, are
-    taken when first correlated with (of a raster at full resolution, only crops are: ``_refine``).
+    it (reflected past a raster's edges). The FFTs of its channels and their squares are taken when
+    first correlated with (of a raster at full resolution, only crops are: ``_refine``).
     Circular correlation of the next fast size wraps only the outputs of templates reaching past the
     padded image's end onto those reaching past its start: neither is kept (``ncc``), so no room for
     the template is added."""
 
     image: np.ndarray  # padded, (C, H + 2 pad, W + 2 pad)
     pad: int
+    _turned: dict[int, _Spectra] = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, image: np.ndarray, pad: int) -> _Spectra:
@@ -166,35 +210,42 @@ class _Spectra:
         return cls(g, pad)
 
     @functools.cached_property
-    def fourier_local(self) -> _Fourier:
-        """Of the channels and their squares, for the local sums under a mask."""
+    def fourier(self) -> _Fourier:
+        """Of the channels, then of their squares (for the local sums under a mask)."""
         return _Fourier.of(np.concatenate([self.image, np.square(self.image)]))
 
-    @functools.cached_property
-    def fourier(self) -> _Fourier:
-        """Of the channels (a view of ``fourier_local``)."""
-        return _Fourier(self.fourier_local.spectra[: len(self.image)], self.fourier_local.shape)
+    def turned(self, quarter_turns: int) -> _Spectra:
+        """The image turned counterclockwise by ``quarter_turns`` x 90 deg (as ``np.rot90``), with its own
+        spectra, kept: the coarse satellite's are held four times."""
+        q = quarter_turns % 4
+        if q == 0:
+            return self
+        if q not in self._turned:
+            image = np.ascontiguousarray(np.rot90(self.image, q, axes=(1, 2)))
+            self._turned[q] = _Spectra(image, self.pad)
+        return self._turned[q]
 
-    def ncc(self, template: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Masked NCC, the mean over the channels, with the template ``(C, 2r+1, 2r+1)`` centred on every
-        pixel of the unpadded image ``(H, W)``."""
+    def ncc(self, template: _Template | None, quarter_turns: int = 0) -> np.ndarray:
+        """Masked NCC, the mean over the channels, with the template (its channels as this image's) turned
+        clockwise by ``quarter_turns`` x 90 deg centred on every pixel of the unpadded image ``(H, W)``; -1
+        everywhere for no template (``_Template.of``). A turned template is correlated exactly, on the
+        image turned the other way, with the spectra of the template as it is: headings 90 deg apart
+        share them, a quarter of the coarse sweep's kernel transforms."""
         h, w = self.image.shape[1] - 2 * self.pad, self.image.shape[2] - 2 * self.pad
-        m = mask.astype(np.float32)
-        n = float(m.sum())
-        mean = (template * m).sum(axis=(1, 2), keepdims=True) / max(n, 1.0)
-        t = np.where(mask, template - mean, 0.0)
-        energy = np.square(t, dtype=np.float64).sum(axis=(1, 2), keepdims=True)
-        if n < 50 or not np.all(energy > 0):
+        if template is None:
             return np.full((h, w), -1.0)
-        t = (t / np.sqrt(energy)).astype(np.float32)  # unit energy
-        start = template.shape[1] - 1  # the output whose template is centred on the first unpadded pixel
-        st = self.fourier.correlate(t, start, (h, w))
-        sm, var = np.split(self.fourier_local.correlate(m[None], start, (h, w)), 2)
+        if quarter_turns % 4:
+            return np.rot90(self.turned(quarter_turns).ncc(template), -quarter_turns)
+        channels, fourier = len(self.image), self.fourier
+        f_kernels = template.spectra(fourier)
+        start = template.kernels.shape[1] - 1  # the output whose template is centred on the first unpadded pixel
+        st = fourier.inverse(fourier.spectra[:channels] * f_kernels[:channels], start, (h, w))  # S * MT
+        sm, var = np.split(fourier.inverse(fourier.spectra * f_kernels[channels:], start, (h, w)), 2)  # S * M, S^2 * M
         np.square(sm, out=sm)
-        sm /= n
+        sm /= template.n
         var -= sm
-        st /= np.sqrt(np.maximum(var, 1e-3 * n, out=var), out=var)
-        return st.sum(axis=0) / len(st)  # as st.mean(axis=0), to the bit, in half the time
+        st /= np.sqrt(np.maximum(var, 1e-3 * template.n, out=var), out=var)
+        return st.sum(axis=0) / channels  # as st.mean(axis=0), to the bit, in half the time
 
 
 def _channels(feature: np.ndarray, highpass_sigma_m: float | None, resolution_m: float,
@@ -245,6 +296,21 @@ def _subpixel(ncc: np.ndarray, r: int, c: int) -> tuple[float, float]:
     dr = vertex(ncc[r - 1, c], ncc[r, c], ncc[r + 1, c]) if 0 < r < ncc.shape[0] - 1 else 0.0
     dc = vertex(ncc[r, c - 1], ncc[r, c], ncc[r, c + 1]) if 0 < c < ncc.shape[1] - 1 else 0.0
     return r + dr, c + dc
+
+
+def _quarter_turns(headings: Sequence[float]) -> list[tuple[float, list[tuple[int, int]]]]:
+    """Headings grouped by their template: ``(base heading, [(index, quarter turns clockwise from the
+    base)])``, a group for each heading modulo 90 deg that more than one share, else the heading alone."""
+    groups: dict[float, list[tuple[int, float]]] = {}
+    for i, heading in enumerate(headings):
+        groups.setdefault(round(float(heading) % 90.0, 6), []).append((i, float(heading)))
+    out = []
+    for base, members in groups.items():
+        if len(members) == 1:
+            out.append((members[0][1], [(members[0][0], 0)]))
+        else:
+            out.append((base, [(i, round((heading - base) / 90.0) % 4) for i, heading in members]))
+    return out
 
 
 @dataclass(frozen=True)
@@ -440,20 +506,23 @@ class ClassicalBackend:
     def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float, ground: _Spectra | None = None):
         """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it. With ``ground``
         (the ground map's spectra), each BEV's free space is correlated with it too, counting as
-        ``occupancy_weight`` channels in the mean."""
+        ``occupancy_weight`` channels in the mean. Headings a multiple of 90 deg apart share one template,
+        turned exactly (``_Spectra.ncc``)."""
         best = which = None
         w = self.occupancy_weight
-        for k, ((bev, mask, free), heading) in enumerate(itertools.product(bevs, headings)):
-            ncc = spectra.ncc(*self._template(bev, mask, float(heading), resolution_m))
-            if ground is not None:
-                ncc = (len(bev) * ncc + w * ground.ncc(*self._template(*free, float(heading), resolution_m))) / (
-                    len(bev) + w
-                )
-            if best is None:
-                best, which = np.full_like(ncc, -np.inf), np.zeros(ncc.shape, np.int32)
-            better = ncc > best
-            np.copyto(which, k, where=better)
-            np.copyto(best, ncc, where=better)
+        for b, (bev, mask, free) in enumerate(bevs):
+            for base, turns in _quarter_turns(headings):
+                template = _Template.of(*self._template(bev, mask, base, resolution_m))
+                free_template = _Template.of(*self._template(*free, base, resolution_m)) if ground is not None else None
+                for i, q in turns:
+                    ncc = spectra.ncc(template, q)
+                    if ground is not None:
+                        ncc = (len(bev) * ncc + w * ground.ncc(free_template, q)) / (len(bev) + w)
+                    if best is None:
+                        best, which = np.full_like(ncc, -np.inf), np.zeros(ncc.shape, np.int32)
+                    better = ncc > best
+                    np.copyto(which, b * len(headings) + i, where=better)
+                    np.copyto(best, ncc, where=better)
         return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
 
     def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], ground: _Ground | None) -> list[_Peak]:
