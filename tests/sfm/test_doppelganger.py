@@ -2,8 +2,10 @@ import numpy as np
 
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.sfm.colmap import VerifiedPair, relative_yaw_deg
+from satsfm.sfm.config import SfmConfig
 from satsfm.sfm.doppelganger import prune_by_priors
 from satsfm.sfm.pairs import PosePrior
+from satsfm.sfm.pipeline import prune_pairs
 
 
 def _pair(a, b, yaw):
@@ -40,3 +42,14 @@ def test_prune_by_priors_cuts_far_and_turned_pairs_of_confident_images():
     assert abs(by_pair[("n1.jpg", "s1.jpg")].detail["prior_yaw_deg"]) == 180.0
     assert by_pair[("far.jpg", "s1.jpg")].reason == "geo-distance"
     assert by_pair[("far.jpg", "s1.jpg")].detail["distance_m"] == 210.0
+
+
+def test_priors_too_unsure_to_prune_anything_are_reported(caplog):
+    priors = {"a": PosePrior(0.0, 0.0, 0.0, confidence=0.21), "b": PosePrior(0.0, 300.0, 0.0, confidence=0.6)}
+    pairs = [_pair("a.jpg", "b.jpg", 0.0)]  # 300 m apart: cut, were both confident
+    assert prune_pairs(pairs, SfmConfig(), priors) == []
+    assert "1 of 2 pose priors reach geo_prune_min_confidence 0.5 (the highest 0.60)" in caplog.text
+    caplog.clear()
+    priors["a"] = PosePrior(0.0, 0.0, 0.0, confidence=0.5)
+    assert [p.reason for p in prune_pairs(pairs, SfmConfig(), priors)] == ["geo-distance"]
+    assert "pose priors reach" not in caplog.text

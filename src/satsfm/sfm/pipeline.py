@@ -270,6 +270,11 @@ def prune_pairs(
 ) -> list[PrunedPair]:
     if conf.doppelganger == "none" or not priors:
         return []
+    confident = sum(p.confidence >= conf.geo_prune_min_confidence for p in priors.values())
+    if confident < 2:  # a silent no-op otherwise: the classical backend's confidences stay near 0.2
+        log.warning("sfm: %d of %d pose priors reach geo_prune_min_confidence %g (the highest %.2f): geo pruning "
+                    "cuts no pair", confident, len(priors), conf.geo_prune_min_confidence,
+                    max(p.confidence for p in priors.values()))  # fmt: skip
     return prune_by_priors(verified, priors, max_distance_m=conf.geo_prune_distance_m,
                            max_yaw_diff_deg=conf.geo_prune_max_yaw_diff_deg,
                            min_confidence=conf.geo_prune_min_confidence)  # fmt: skip
