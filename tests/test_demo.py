@@ -50,11 +50,11 @@ def _check_renders_in_headless_chromium(page, screenshot):
 @pytest.mark.slow
 def test_the_default_demo_localizes_the_campus_with_the_training_free_matcher(tmp_path, capsys):
     """The README's demo as shipped (campus, 40 images on half the loop, classical backend, seed 0):
-    with SfM's gravity and ground rows and the ground map the matcher's top-1 is within 5 m for 87.5% of
-    the views (median 0.47 m), and the consensus turns the rest into sub-metre poses at metric scale. The
+    with SfM's gravity and ground rows and the ground map the matcher's top-1 is within 5 m for 85% of
+    the views (median 0.48 m), and the consensus turns the rest into sub-metre poses at metric scale. The
     last four views face the look-alike building and SfM folds them onto its twin (about 52 m, 179 deg
-    off), which keeps the final P90 near 5.5 m. Measured: +Robust 0.19 m, +Fail.Det. 0.18 m / 0.10 deg
-    (39 images), scale 0.998, P90 5.54 m (baseline 5.59 m)."""
+    off), which keeps the final P90 near 5.5 m. Measured: +Robust 0.19 m, +Fail.Det. 0.19 m / 0.12 deg
+    (37 images), scale 0.998, P90 5.54 m (baseline 5.57 m)."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
     median, heading = ev["median_error_m"], ev["median_heading_error_deg"]

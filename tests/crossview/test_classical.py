@@ -263,3 +263,17 @@ def test_headings_a_quarter_turn_apart_share_a_template():
     groups = dict(_quarter_turns(np.arange(0.0, 360.0, 5.0)))
     assert len(groups) == 18 and groups[5.0] == [(1, 0), (19, 1), (37, 2), (55, 3)]
     assert _quarter_turns([37.0, 38.0, 127.0, -53.0]) == [(37.0, [(0, 0), (2, 1), (3, 3)]), (38.0, [(1, 0)])]
+
+
+def test_a_bev_with_a_stride_is_swept_at_every_other_heading_only():
+    backend = make_backend("classical")
+    rng = np.random.default_rng(5)
+    image = cv2.GaussianBlur(rng.normal(size=(90, 90, 2)), (0, 0), 1.5).transpose(2, 0, 1).astype(np.float32)
+    spectra = _Spectra.of(image, backend._radius_px(1.0))
+    bev = [(rng.normal(size=(2, 37, 60)).astype(np.float32), np.ones((37, 60), bool), None)]  # the 1 m BEV grid
+    headings = np.arange(0.0, 360.0, 5.0)
+    full, full_h, _ = backend._sweep(spectra, bev, headings, 1.0)
+    strided, strided_h, _ = backend._sweep(spectra, bev, headings, 1.0, strides=[2])
+    assert set(np.unique(strided_h)) <= set(headings[::2])
+    assert np.mean(np.isin(full_h, headings[1::2])) > 0.3  # the headings left out win at many placements
+    assert np.all(full >= strided) and np.mean(full > strided) > 0.3

@@ -25,11 +25,12 @@ Per image (crossview_methods.md sections 2d and 6.3):
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
    image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``, pinned to one core), a view matched on its ground alone: 2.12-2.54 s, 2.51-2.62 s before
-   headings 90 deg apart shared a template (in the same session: this machine's speed drifts 10-30%;
-   unpinned in an earlier session 1.87-1.91 s, 1.77-1.84 s when the colour-only mask left a fifth of the
-   templates too little ground to correlate, 1.98-2.20 s with ``scipy.fft``); 3.03 s without SfM
-   (3.71 s before), five pitches about the vanishing point's.
+   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s; 1.92-2.28 s with the
+   pitch's offsets at every heading; before headings 90 deg apart shared a template, in another session
+   2.51-2.62 s against 2.12-2.54 s (this machine's speed drifts 10-30%; unpinned in an earlier session
+   1.87-1.91 s, 1.77-1.84 s when the colour-only mask left a fifth of the templates too little ground to
+   correlate, 1.98-2.20 s with ``scipy.fft``); 3.03 s without SfM (3.71 s before), five pitches about
+   the vanishing point's.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -391,6 +392,7 @@ class ClassicalBackend:
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
                  vanishing_pitch_offsets_deg: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0),
                  refine_pitch_offsets_deg: tuple[float, ...] = (-0.5, -0.25, 0.0, 0.25, 0.5),
+                 gravity_offset_heading_stride: int = 3,
                  highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True, ground_map: bool = True,
                  ground_map_below_m2: float = 300.0, ground_map_min_images: int = 5,
                  building_depth_m: float = 4.0, occupancy_weight: float = 1.0) -> None:  # fmt: skip
@@ -404,7 +406,12 @@ class ClassicalBackend:
         the same 131 / 160 on the six sites of the module docstring, but 7 / 10 against 12 / 16 on
         degraded step 4, whose SfM is the poorest.) A vanishing point's pitch is rougher (90th
         percentile 0.7-2.2 deg off), so the coarse sweep tries it plus each of the wider
-        ``vanishing_pitch_offsets_deg``.
+        ``vanishing_pitch_offsets_deg``. SfM's pitch is tried at every heading step, its offsets at every
+        ``gravity_offset_heading_stride``-th only: at 3, 120 coarse correlations instead of 216, and on the
+        six sites of the module docstring top-1 / best of the top 5 within 5 m 194 / 219 of 240 against 190 /
+        218 at every heading (every 2nd 195 / 216, every 6th 191 / 209: degraded step 4 19 / 20 against 22
+        / 27; the SfM pitch alone 188 / 206, degraded step 4 17 / 18). The vanishing point's offsets keep
+        every heading: at every 2nd its 151 / 183 fell to 136 / 159.
         ``ground_map``: in ``localize_all``, views whose BEV holds less than ``ground_map_below_m2`` of ground
         wait until the others have taught the site's ground map (``satsfm.crossview.groundmap``; at least
         ``ground_map_min_images`` of them, else the waiting views are matched alone), then are matched with
@@ -417,6 +424,10 @@ class ClassicalBackend:
         self.gravity_pitch_offsets_deg = tuple(gravity_pitch_offsets_deg)
         self.vanishing_pitch_offsets_deg = tuple(vanishing_pitch_offsets_deg)
         self.refine_pitch_offsets_deg = tuple(refine_pitch_offsets_deg)
+        if gravity_offset_heading_stride < 1:
+            raise SatsfmError("classical backend: gravity_offset_heading_stride must be >= 1, got "
+                              f"{gravity_offset_heading_stride}")  # fmt: skip
+        self.gravity_offset_heading_stride = int(gravity_offset_heading_stride)
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
         self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
         self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg
@@ -503,18 +514,23 @@ class ClassicalBackend:
         return [(*view.bev(p, grid), view.occupancy(p, grid, self.building_depth_m) if free_space else None)
                 for p in pitches]  # fmt: skip
 
-    def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float, ground: _Spectra | None = None):
+    def _sweep(self, spectra: _Spectra, bevs, headings, resolution_m: float, ground: _Spectra | None = None,
+               strides: Sequence[int] | None = None):  # fmt: skip
         """Per pixel, the best NCC over headings x BEVs, and which heading and BEV gave it. With ``ground``
         (the ground map's spectra), each BEV's free space is correlated with it too, counting as
         ``occupancy_weight`` channels in the mean. Headings a multiple of 90 deg apart share one template,
-        turned exactly (``_Spectra.ncc``)."""
+        turned exactly (``_Spectra.ncc``). With ``strides``, BEV ``b`` is tried at every ``strides[b]``-th
+        heading only."""
         best = which = None
         w = self.occupancy_weight
+        headings = np.asarray(headings, float)
         for b, (bev, mask, free) in enumerate(bevs):
-            for base, turns in _quarter_turns(headings):
+            subset = np.arange(0, len(headings), strides[b] if strides is not None else 1)
+            for base, turns in _quarter_turns(headings[subset]):
                 template = _Template.of(*self._template(bev, mask, base, resolution_m))
                 free_template = _Template.of(*self._template(*free, base, resolution_m)) if ground is not None else None
-                for i, q in turns:
+                for j, q in turns:
+                    i = int(subset[j])
                     ncc = spectra.ncc(template, q)
                     if ground is not None:
                         ncc = (len(bev) * ncc + w * ground.ncc(free_template, q)) / (len(bev) + w)
@@ -523,19 +539,23 @@ class ClassicalBackend:
                     better = ncc > best
                     np.copyto(which, b * len(headings) + i, where=better)
                     np.copyto(best, ncc, where=better)
-        return best, np.asarray(headings, float)[which % len(headings)], which // len(headings)
+        return best, headings[which % len(headings)], which // len(headings)
 
-    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], ground: _Ground | None) -> list[_Peak]:
+    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], gravity: int | None,
+                      ground: _Ground | None) -> list[_Peak]:  # fmt: skip
         """Each cell's best placement at the coarse resolution, best first, one per distinct place; with
-        ``ground``, the view's free space matched against that ground map too."""
+        ``ground``, the view's free space matched against that ground map too. ``pitches[gravity]`` (when
+        not None) is SfM's pitch, tried at every heading step, the others at every
+        ``gravity_offset_heading_stride``-th."""
         res = self.coarse_resolution_m
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
         bevs = self._bevs(view, pitches, res, free_space=ground is not None)
+        strides = [1 if gravity in (None, b) else self.gravity_offset_heading_stride for b in range(len(pitches))]
         peaks = []
         for k in range(len(area.rasters)):
             sat = self._satellite(area, k, res)
             ground_k = self._ground_probability(ground, area, k, res) if ground is not None else None
-            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res, ground_k)
+            best, best_h, best_b = self._sweep(sat.spectra, bevs, headings, res, ground_k, strides)
             for cell in area.cells:
                 if cell.raster_index != k:
                     continue
@@ -635,13 +655,13 @@ class ClassicalBackend:
                 K = np.diag([width / k.width, height / k.height, 1.0]) @ K
         if query.gravity_pitch_roll_deg is not None:
             pitch, roll = query.gravity_pitch_roll_deg
-            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+            offsets = self.gravity_pitch_offsets_deg
         elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
             pitch, roll = vertical
-            pitches = [pitch + o for o in self.vanishing_pitch_offsets_deg]
+            offsets = self.vanishing_pitch_offsets_deg
             notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
         else:
-            pitches, roll = list(self.pitch_candidates_deg), 0.0
+            pitch, roll, offsets = None, 0.0, ()
             why = "no SfM gravity, no vertical vanishing point" if self.vanishing_point else "no SfM gravity"
             notes.append(f"pitch searched ({why})")
         ground_rows = query.ground_rows_px
@@ -650,7 +670,10 @@ class ClassicalBackend:
             notes.append("SfM ground rows of another image width: ignored")
         feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
-        return _Prepared(query.stem, view, pitches, notes)
+        if pitch is None:
+            return _Prepared(query.stem, view, list(self.pitch_candidates_deg), notes)
+        gravity = query.gravity_pitch_roll_deg is not None and 0.0 in offsets
+        return _Prepared(query.stem, view, [pitch + o for o in offsets], notes, offsets.index(0.0) if gravity else None)
 
     def _ground_m2(self, prepared: _Prepared) -> float:
         """How much ground the view's coarse BEV holds at its middle pitch."""
@@ -663,7 +686,7 @@ class ClassicalBackend:
         """The coarse sweep, the top-K cells refined (with ``ground``, the free space against that ground map
         too); the hypotheses and the top-1 peak."""
         view, pitches = prepared.view, prepared.pitches
-        coarse = self._coarse_peaks(area, view, pitches, ground)[: self.top_k]
+        coarse = self._coarse_peaks(area, view, pitches, prepared.gravity, ground)[: self.top_k]
         fine = sorted((self._refine(area, view, p, ground) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
@@ -742,6 +765,7 @@ class _Prepared:
     view: _View
     pitches: list[float]
     notes: list[str]
+    gravity: int | None = None  # which of the pitches SfM's gravity gave
 
 
 def _unreadable(stem: str, area: SearchArea) -> ImageHypotheses:
