@@ -25,12 +25,10 @@ Per image (crossview_methods.md sections 2d and 6.3):
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
    image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s; 1.92-2.28 s with the
-   pitch's offsets at every heading; before headings 90 deg apart shared a template, in another session
-   2.51-2.62 s against 2.12-2.54 s (this machine's speed drifts 10-30%; unpinned in an earlier session
-   1.87-1.91 s, 1.77-1.84 s when the colour-only mask left a fifth of the templates too little ground to
-   correlate, 1.98-2.20 s with ``scipy.fft``); 3.03 s without SfM (3.71 s before), five pitches about
-   the vanishing point's.
+   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s, 1.92-2.28 s with SfM's
+   pitch offsets at every heading (and 2.51-2.62 s against 2.12-2.54 s in other runs before headings 90
+   deg apart shared a template: this machine's speed drifts 10-30%; with ``scipy.fft`` 5-15% slower);
+   3.03 s without SfM (3.71 s before the shared template), five pitches about the vanishing point's.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
@@ -541,16 +539,16 @@ class ClassicalBackend:
                     np.copyto(best, ncc, where=better)
         return best, headings[which % len(headings)], which // len(headings)
 
-    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], gravity: int | None,
+    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], gravity_index: int | None,
                       ground: _Ground | None) -> list[_Peak]:  # fmt: skip
         """Each cell's best placement at the coarse resolution, best first, one per distinct place; with
-        ``ground``, the view's free space matched against that ground map too. ``pitches[gravity]`` (when
-        not None) is SfM's pitch, tried at every heading step, the others at every
+        ``ground``, the view's free space matched against that ground map too. ``pitches[gravity_index]``
+        (when not None) is SfM's pitch, tried at every heading step, the others at every
         ``gravity_offset_heading_stride``-th."""
         res = self.coarse_resolution_m
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
         bevs = self._bevs(view, pitches, res, free_space=ground is not None)
-        strides = [1 if gravity in (None, b) else self.gravity_offset_heading_stride for b in range(len(pitches))]
+        strides = [1 if gravity_index in (None, b) else self.gravity_offset_heading_stride for b in range(len(pitches))]
         peaks = []
         for k in range(len(area.rasters)):
             sat = self._satellite(area, k, res)
@@ -653,15 +651,18 @@ class ClassicalBackend:
             K = k.camera_matrix
             if k.width and k.height and (k.width, k.height) != (width, height):
                 K = np.diag([width / k.width, height / k.height, 1.0]) @ K
+        gravity_index = None
         if query.gravity_pitch_roll_deg is not None:
             pitch, roll = query.gravity_pitch_roll_deg
-            offsets = self.gravity_pitch_offsets_deg
+            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+            if 0.0 in self.gravity_pitch_offsets_deg:
+                gravity_index = self.gravity_pitch_offsets_deg.index(0.0)
         elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
             pitch, roll = vertical
-            offsets = self.vanishing_pitch_offsets_deg
+            pitches = [pitch + o for o in self.vanishing_pitch_offsets_deg]
             notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
         else:
-            pitch, roll, offsets = None, 0.0, ()
+            pitches, roll = list(self.pitch_candidates_deg), 0.0
             why = "no SfM gravity, no vertical vanishing point" if self.vanishing_point else "no SfM gravity"
             notes.append(f"pitch searched ({why})")
         ground_rows = query.ground_rows_px
@@ -670,10 +671,7 @@ class ClassicalBackend:
             notes.append("SfM ground rows of another image width: ignored")
         feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
-        if pitch is None:
-            return _Prepared(query.stem, view, list(self.pitch_candidates_deg), notes)
-        gravity = query.gravity_pitch_roll_deg is not None and 0.0 in offsets
-        return _Prepared(query.stem, view, [pitch + o for o in offsets], notes, offsets.index(0.0) if gravity else None)
+        return _Prepared(query.stem, view, pitches, notes, gravity_index)
 
     def _ground_m2(self, prepared: _Prepared) -> float:
         """How much ground the view's coarse BEV holds at its middle pitch."""
@@ -686,7 +684,7 @@ class ClassicalBackend:
         """The coarse sweep, the top-K cells refined (with ``ground``, the free space against that ground map
         too); the hypotheses and the top-1 peak."""
         view, pitches = prepared.view, prepared.pitches
-        coarse = self._coarse_peaks(area, view, pitches, prepared.gravity, ground)[: self.top_k]
+        coarse = self._coarse_peaks(area, view, pitches, prepared.gravity_index, ground)[: self.top_k]
         fine = sorted((self._refine(area, view, p, ground) for p in coarse), key=lambda p: -p.score)
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
@@ -765,7 +763,7 @@ class _Prepared:
     view: _View
     pitches: list[float]
     notes: list[str]
-    gravity: int | None = None  # which of the pitches SfM's gravity gave
+    gravity_index: int | None = None  # which of the pitches is SfM's
 
 
 def _unreadable(stem: str, area: SearchArea) -> ImageHypotheses:
