@@ -156,7 +156,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from satsfm.sfm import SfmConfig
 
     conf = RunConfig(crossview=_crossview_config(args), sfm=SfmConfig(num_threads=args.threads),
-                     priors_for_sfm=args.priors_for_sfm)  # fmt: skip
+                     resolve_doppelgangers=not args.single_pass, priors_for_sfm=args.priors_for_sfm)  # fmt: skip
     summary = run(args.site_dir, args.out, conf)
     if "eval" in summary:
         print((Path(args.out) / "eval" / "tables.md").read_text())
@@ -228,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sfm", help="SfM submodels of a site's ground images (pycolmap), into OUT/sfm/")
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/sfm/; reruns resume)")
-    p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg, confidence}}: spatial "
+    p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg}}: spatial "
                    "pairs and geo pruning")  # fmt: skip
     p.add_argument("--neighbors", type=int, default=40, help="retrieval pairs per image (default 40)")
     p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
@@ -258,7 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (reruns resume stage by stage)")
     p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
-    p.add_argument("--priors-for-sfm", action="store_true", help="cross-view top-1s as SfM pose priors")
+    p.add_argument(
+        "--single-pass",
+        action="store_true",
+        help="SfM and cross-view once (no second pass pruning doppelgangers by the first's top-1s)",
+    )
+    p.add_argument("--priors-for-sfm", action="store_true",
+                   help="cross-view first, without SfM; its top-1s SfM's priors for pairs and pruning")  # fmt: skip
     _add_crossview_arguments(p)
     p.set_defaults(func=_cmd_run)
 

@@ -1,10 +1,14 @@
 """``satsfm run``: every stage in order on one site, resumable stage by stage.
 
 SfM submodels, then cross-view hypotheses with each registered image's pitch and roll from its
-submodel's gravity (or, with ``priors_for_sfm``, cross-view first, searching pitch, and its hypotheses
-handed to SfM as pose priors: spatial pairs and geo pruning of doppelganger edges), consensus and
-alignment, then, when the site has reference
-metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and plots).
+submodel's gravity, both into ``OUT/first/``; their top-1s go back to SfM as pose priors that prune
+doppelganger edges (``satsfm.sfm.doppelganger``) and it maps again into ``OUT/sfm/`` from the same
+matches; the cross-view stage runs again on those submodels into ``OUT/crossview/`` (copied from the
+first when pruning changed none of its inputs); then consensus and alignment and, when the site has
+reference metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and
+plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none") a single pass runs
+straight into ``OUT/``; with ``priors_for_sfm`` the cross-view stage runs first, without SfM, and its
+hypotheses are SfM's priors for pairs and pruning.
 The resolved settings go to ``OUT/config.json``; each stage skips what it already finished; the last
 step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
 """
@@ -37,13 +41,14 @@ class RunConfig:
     crossview: CrossviewConfig = field(default_factory=CrossviewConfig)
     sfm: SfmConfig = field(default_factory=SfmConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
+    resolve_doppelgangers: bool = True
+    """SfM and cross-view twice: the first pass's top-1s prune SfM's doppelganger edges (module docstring)."""
     priors_for_sfm: bool = False
-    """Hand the cross-view top-1s to SfM as pose priors (spatial pairs, geo pruning). Off by default:
-    a wrong prior prunes true edges, so this pays only when the cross-view confidences mean something."""
+    """Cross-view first, without SfM gravity, its top-1s SfM's priors for spatial pairs and pruning."""
 
 
 def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
-    return {stem: PosePrior(im.top.east_m, im.top.north_m, im.top.heading_deg, im.confidence)
+    return {stem: PosePrior(im.top.east_m, im.top.north_m, im.top.heading_deg)
             for stem, im in hyps.images.items() if im.top is not None}  # fmt: skip
 
 
@@ -61,6 +66,17 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             hyps = crossview_run(site.root, out_dir, conf.crossview)
         with timed(timings, "sfm"):
             sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
+    elif conf.resolve_doppelgangers and conf.sfm.doppelganger != "none":
+        first = out_dir / "first"
+        with timed(timings, "first_sfm"):
+            sfm = sfm_run(site.root, first, conf.sfm)
+        with timed(timings, "first_crossview"):
+            hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels)
+        with timed(timings, "sfm"):
+            sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), pairs_from_priors=False,
+                          matches_from=first)  # fmt: skip
+        with timed(timings, "crossview"):
+            crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first)
     else:
         with timed(timings, "sfm"):
             sfm = sfm_run(site.root, out_dir, conf.sfm)

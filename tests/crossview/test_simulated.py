@@ -122,6 +122,19 @@ def test_submission_and_resume(sim_site, tmp_path):
     assert path.stat().st_mtime_ns != mtime and json.loads(config.read_text())["backend"]["sigma_m"] == 3.0
 
 
+def test_hypotheses_of_another_run_folder_are_reused_only_with_the_same_settings(sim_site, tmp_path):
+    root, _ = sim_site
+    conf = CrossviewConfig(backend="simulated")
+    first = run(root, tmp_path / "first", conf)
+    again = run(root, tmp_path / "second", conf, reuse_from=tmp_path / "first")
+    copied = tmp_path / "second" / "crossview"
+    assert again.images == first.images
+    assert (copied / "config.json").read_text() == (tmp_path / "first" / "crossview" / "config.json").read_text()
+    assert len(read_predictions(copied / "submission" / "sim-site")) == N_IMAGES
+    other = run(root, tmp_path / "third", CrossviewConfig(backend="simulated", seed=1), reuse_from=tmp_path / "first")
+    assert other.images != first.images
+
+
 def test_bad_input(sim_site, tmp_path, capsys):
     root, _ = sim_site
     with pytest.raises(SatsfmError, match="unknown cross-view backend 'magic'"):

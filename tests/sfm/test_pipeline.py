@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from satsfm import sfm
 from satsfm.cli import main
 from satsfm.errors import SatsfmError
+from satsfm.sfm.pairs import PosePrior
 from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel
 from satsfm.synthetic.generate import load_site_record
 
@@ -88,6 +90,34 @@ def test_a_fresh_run_gives_the_same_models(campus_walk, walk_run, tmp_path):
         for image_id, image in first.images.items():
             a, b = image.cam_from_world().matrix(), second.images[image_id].cam_from_world().matrix()
             assert np.abs(a - b).max() <= 1e-2
+
+
+def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_walk, walk_run, tmp_path):
+    """``matches_from`` copies the first pass's features, pairs and matches. With priors as the truth
+    says the walk keeps its models: of its 30 verified pairs one is cut, a homography-verified pair whose
+    relative yaw came out 57 deg off (the truth: 0), and the first view's prior is overruled (its
+    neighbours' relative yaws disagree). A view that the priors put 60 m off is voted back."""
+    result, out = walk_run
+    record, _ = load_site_record(campus_walk)
+    priors = {stem: PosePrior(*im["center_grid_m"][:2], im["heading_grid_deg"])
+              for stem, im in record["images"].items()}  # fmt: skip
+    conf = sfm.SfmConfig(num_neighbors=8)
+    again = sfm.run(campus_walk, tmp_path / "true", conf, priors, pairs_from_priors=False, matches_from=out)
+    steps = json.loads((tmp_path / "true" / "sfm" / "steps.json").read_text())
+    assert steps == json.loads((out / "sfm" / "steps.json").read_text()) | {"prune": steps["prune"]}
+    assert (tmp_path / "true" / "sfm" / "pairs.txt").read_text() == (out / "sfm" / "pairs.txt").read_text()
+    assert again.summary["counts"]["pruned_pairs"] <= 1
+    assert again.summary["counts"]["overruled_priors"] <= 1
+    assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
+
+    far = sorted(priors)[7]
+    moved = dict(priors) | {far: PosePrior(priors[far].east_m + 60.0, priors[far].north_m, priors[far].heading_deg)}
+    pruned = sfm.run(campus_walk, tmp_path / "moved", conf, moved, pairs_from_priors=False, matches_from=out)
+    record = json.loads((tmp_path / "moved" / "sfm" / "pruned_pairs.json").read_text())
+    back = record["overruled_priors"][far]  # its neighbours outvote it
+    assert np.hypot(back["east_m"] - priors[far].east_m, back["north_m"] - priors[far].north_m) < 10.0
+    assert not [p for p in record["pruned"] if far in (Path(n).stem for n in p["names"])]
+    assert [s.names for s in pruned.submodels] == [s.names for s in result.submodels]
 
 
 def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, tmp_path):

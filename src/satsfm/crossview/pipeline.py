@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -79,8 +80,10 @@ def run(
     out_dir: str | Path,
     conf: CrossviewConfig | None = None,
     submodels: Sequence[Submodel] = (),
+    reuse_from: str | Path | None = None,
 ) -> HypothesisSet:
-    """``submodels``: the site's SfM submodels, when built (see the module docstring)."""
+    """``submodels``: the site's SfM submodels, when built (see the module docstring). ``reuse_from``:
+    another run folder of the site whose hypotheses are copied when they ran with the same settings."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
@@ -98,10 +101,14 @@ def run(
         "site": str(site.root.resolve()), "crossview": conf.to_dict(), "backend": backend_settings(backend),
         "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())},
         "ground_rows_sha1": ground_digest.hexdigest()}))  # fmt: skip
+    for folder in (cv_dir, *([Path(reuse_from) / "crossview"] if reuse_from is not None else [])):
+        if (folder / "hypotheses.json").exists() and (folder / "config.json").exists() \
+                and read_json_object(folder / "config.json") == settings:  # fmt: skip
+            if folder != cv_dir:
+                shutil.copytree(folder, cv_dir, dirs_exist_ok=True)
+            log.info("crossview: reusing %s", folder / "hypotheses.json")
+            return read_hypotheses(hyp_path)
     config_path = cv_dir / "config.json"
-    if hyp_path.exists() and config_path.exists() and read_json_object(config_path) == settings:
-        log.info("crossview: reusing %s", hyp_path)
-        return read_hypotheses(hyp_path)
     area = search_area(site, conf)
     _check_coverage(site, area)
     started = time.perf_counter()

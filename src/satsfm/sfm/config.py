@@ -31,15 +31,26 @@ class SfmConfig:
     retrieval_with_priors: int = 5
     """With position priors, retrieval still adds this many pairs per image (catches wrong priors)."""
     geo_prune_distance_m: float = 80.0
-    """With confident position priors, pairs farther apart than this cannot see the same thing."""
-    geo_prune_max_yaw_diff_deg: float = 45.0
-    """With confident heading priors, a verified relative yaw this far from the priors' is a doppelganger.
-    Wide, as the yaw of a pair COLMAP verified by a homography (planar facades, short baselines) is taken
-    from its decomposition: campus, 60 views, the 155 PLANAR pairs under 20 m apart off by 2.8 deg in the
-    median and 24 deg at the 90th percentile (the 128 CALIBRATED ones 0.1 and 1.0 deg). From the essential
-    matrix of the inliers instead: 1.3 and 31 deg, for 15 s more. Look-alikes facing opposite ways are
-    off by about 180 deg either way."""
-    geo_prune_min_confidence: float = 0.5
+    """With position priors (as their neighbours vote them), pairs farther apart than this cannot see the
+    same thing."""
+    geo_prune_duplicate_distance_m: float = 30.0
+    """... and pairs verified as WATERMARK (near-duplicate views; no relative pose to check the heading by)
+    farther apart than this. Campus, 60 views: 2 of the 177 look-alike pairs are WATERMARK, 49 and 51 m
+    apart, and these two alone glued the loop's halves after the other cuts."""
+    geo_prune_max_yaw_diff_deg: float = 90.0
+    """With heading priors, a verified relative yaw this far from the voted priors' is a doppelganger.
+    Look-alikes facing opposite ways are off by about 180 deg. Wide, as the yaw of a pair COLMAP verified
+    by a homography (planar facades, short baselines) is taken from its decomposition: campus, 60 views,
+    true pairs (under 30 m apart) off by 3.2 deg in the median, 25 deg at the 90th percentile and up to
+    64 deg for PLANAR ones (173), 0.1 / 1.0 deg for CALIBRATED ones (131); a 14-view walk had PLANAR pairs
+    70 deg off. At 45 deg the campus lost 26 true pairs and 163 of its 177 look-alike pairs, at 90 deg 21
+    and 162; the walk (30% simulated outliers) 5 of 36 against 1. From the essential matrix of the
+    inliers instead: median 1.3, 90th percentile 31 deg, for 15 s more."""
+    geo_vote_max_yaw_diff_deg: float = 45.0
+    """A prior and what a neighbour implies of it agree within this heading difference ..."""
+    geo_vote_radius_m: float = 30.0
+    """... and this distance. Campus, 60 views: 20, 30 and 50 m vote alike (the implications cluster at
+    the image and at its twin)."""
     intrinsics: str = "auto"
     """auto: from reference/ JSON when present, else estimated; reference: required; estimate: ignore JSON."""
     max_image_size: int = 1600
@@ -58,8 +69,8 @@ class SfmConfig:
     ransac_max_trials: int = 1000
     """Verification dominates matching; 1000 trials gives the same inliers 3x faster."""
     doppelganger: str = "geo"
-    """Doppelganger pruning: geo (cut edges between images that confident priors put far apart; a no-op
-    without priors) | none. See ``satsfm.sfm.doppelganger``."""
+    """Doppelganger pruning: geo (cut edges between images that priors, checked by their neighbours, put far
+    apart or turned; a no-op without priors) | none. See ``satsfm.sfm.doppelganger``."""
     min_model_size: int = 3
     init_min_num_inliers: int = 50
     init_min_tri_angle_deg: float = 8.0

@@ -1,14 +1,27 @@
 """Pruning image-graph edges between look-alike images of different places (doppelgangers).
 
-``prune_by_priors``: given pose priors (the cross-view stage's hypotheses), an edge between two
-confidently localised images is cut when
+Given pose priors (the cross-view stage's top-1 hypotheses), in two steps:
 
-- ``geo-distance``: they are farther apart than two cameras could see the same thing, or
-- ``geo-heading``: the heading change their verified relative rotation implies disagrees with the
-  priors' heading change. Identical facades on different buildings (turned to face another way) match
-  as if seen from the same side: their relative yaw is near 0 where the priors say about 180 deg.
+1. ``vote_priors``: each image's prior is checked against what its verified neighbours' priors say of
+   it. A neighbour ``n`` implies the image stands near ``n`` with ``n``'s heading plus the pair's
+   verified relative yaw; the implication (the image's own prior counted twice among them) backed by
+   the most others, within ``radius_m`` and ``max_yaw_diff_deg``, wins, and where the own prior is not
+   among its backers the image takes their median position and mean heading; with fewer than three
+   votes for any, the image is not judged. A cross-view stage is wrong for a third of the images or
+   more, and a look-alike placed on its twin by the matcher is a coherent error no confidence flags;
+   its neighbours outvote both.
+2. ``prune_by_priors``: an edge is cut when its two voted poses say
 
-This is the paper's downstream resolution; every cut is recorded with its reason and numbers.
+   - ``geo-distance``: they are farther apart than two cameras could see the same thing, or
+   - ``geo-heading``: the heading change of the pair's verified relative rotation disagrees with theirs.
+     Identical facades on different buildings (turned to face another way) match as if seen from the
+     same side: their relative yaw is near 0 where the poses say about 180 deg.
+
+Every cut is recorded with its reason and numbers. Campus, 60 views (the full loop, each look-alike
+seen from both sides) with the cross-view top-1s of a run whose SfM had glued them (21 of 60 wrong
+by > 10 m or 30 deg): 4 wrong after the vote; 162 of the 177 look-alike pairs cut and 21 of 311 true
+ones; SfM then maps the loop as one model whose up is within 0.1 deg (2 views folded onto their twins)
+where unpruned it glued both halves.
 """
 
 from __future__ import annotations
@@ -23,6 +36,12 @@ from satsfm.geo.angles import angle_diff_deg
 from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import Pair, PosePrior
 
+SELF_VOTES = 2
+"""Votes of an image's own prior. At 1 the campus 60-view loop above kept 5 wrong priors and mapped in
+two halves; at 3, 38 true pairs were cut against 29. An image whose prior no neighbour backs (and that
+three votes do not place elsewhere) keeps its pairs: a 14-view walk with 30% simulated outliers, its
+last views with 3-4 neighbours, lost 3 views to SfM otherwise."""
+
 
 @dataclass(frozen=True)
 class PrunedPair:
@@ -34,26 +53,62 @@ class PrunedPair:
         return asdict(self)
 
 
+def vote_priors(
+    pairs: Iterable[VerifiedPair], priors: Mapping[str, PosePrior], *, radius_m: float, max_yaw_diff_deg: float
+) -> dict[str, PosePrior]:
+    """Each prior checked by its verified neighbours' (step 1 of the module docstring), keyed by stem;
+    an image is left out when no neighbour backs its prior and no implication gathers three votes."""
+    implied: dict[str, list[tuple[str, float]]] = {}  # stem -> (neighbour, heading of stem minus the neighbour's)
+    for pair in pairs:
+        a, b = (Path(n).stem for n in pair.names)
+        if a in priors and b in priors and pair.relative_yaw_deg is not None:
+            implied.setdefault(a, []).append((b, -pair.relative_yaw_deg))
+            implied.setdefault(b, []).append((a, pair.relative_yaw_deg))
+    voted = {}
+    for stem, prior in priors.items():
+        others = implied.get(stem, [])
+        xy = np.array([[prior.east_m, prior.north_m]] + [[priors[n].east_m, priors[n].north_m] for n, _ in others])
+        heading = np.array([prior.heading_deg] + [priors[n].heading_deg + dy for n, dy in others])
+        agree = (np.linalg.norm(xy[:, None] - xy[None], axis=2) <= radius_m) & (
+            np.abs(angle_diff_deg(heading[:, None], heading[None])) <= max_yaw_diff_deg
+        )
+        votes = agree.sum(axis=1) + (SELF_VOTES - 1) * agree[:, 0]
+        if votes.max() < SELF_VOTES + 1:
+            continue  # no neighbour backs it, nor do any two agree otherwise: not judged
+        if votes[0] == votes.max():
+            voted[stem] = prior
+            continue
+        backers = agree[int(np.argmax(votes))]
+        east, north = np.median(xy[backers], axis=0)
+        h = np.radians(heading[backers])
+        mean_heading = float(np.degrees(np.arctan2(np.sin(h).mean(), np.cos(h).mean())))
+        voted[stem] = PosePrior(float(east), float(north), mean_heading)
+    return voted
+
+
 def prune_by_priors(
     pairs: Iterable[VerifiedPair],
     priors: Mapping[str, PosePrior],
     *,
     max_distance_m: float,
     max_yaw_diff_deg: float,
-    min_confidence: float,
+    max_duplicate_distance_m: float,
 ) -> list[PrunedPair]:
-    """The verified pairs to cut (see the module docstring). Only pairs whose two images both have a
-    prior with ``confidence >= min_confidence`` are judged; ``priors`` are keyed by image stem."""
+    """The verified pairs to cut (step 2 of the module docstring) by priors keyed by image stem, voted
+    ones as a rule; pairs with an image without one are kept. Pairs COLMAP verified as WATERMARK (an
+    image shift explains the matches: near-duplicate views, without a relative pose) must stand within
+    ``max_duplicate_distance_m``."""
     pruned = []
     for pair in pairs:
         a, b = pair.names
         pa, pb = priors.get(Path(a).stem), priors.get(Path(b).stem)
-        if pa is None or pb is None or min(pa.confidence, pb.confidence) < min_confidence:
+        if pa is None or pb is None:
             continue
         distance = float(np.hypot(pa.east_m - pb.east_m, pa.north_m - pb.north_m))
-        if distance > max_distance_m:
+        limit_m = max_duplicate_distance_m if pair.config == "WATERMARK" else max_distance_m
+        if distance > limit_m:
             pruned.append(PrunedPair(pair.names, "geo-distance",
-                                     {"distance_m": round(distance, 2), "max_distance_m": max_distance_m}))  # fmt: skip
+                                     {"distance_m": round(distance, 2), "max_distance_m": limit_m}))  # fmt: skip
             continue
         if pair.relative_yaw_deg is None:
             continue

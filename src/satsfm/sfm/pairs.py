@@ -22,12 +22,11 @@ Pair = tuple[str, str]
 
 @dataclass(frozen=True)
 class PosePrior:
-    """A prior horizontal position (ENU metres) and heading of one image, with a confidence in [0, 1]."""
+    """A prior horizontal position (ENU metres) and heading of one image."""
 
     east_m: float
     north_m: float
     heading_deg: float
-    confidence: float = 1.0
 
 
 def ordered(a: str, b: str) -> Pair:

@@ -32,7 +32,7 @@ from satsfm.io.site import Site, load_site
 from satsfm.io.wriva import read_metadata
 from satsfm.sfm import colmap
 from satsfm.sfm.config import SfmConfig
-from satsfm.sfm.doppelganger import PrunedPair, prune_by_priors
+from satsfm.sfm.doppelganger import PrunedPair, prune_by_priors, vote_priors
 from satsfm.sfm.pairs import (
     PosePrior,
     exhaustive_pairs,
@@ -54,7 +54,8 @@ STEP_SETTINGS = {
     "pairs": ("num_neighbors", "vlad_clusters", "query_expansion", "prior_neighbors", "prior_max_distance_m",
               "prior_max_heading_diff_deg", "retrieval_with_priors", "seed"),
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
-    "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_max_yaw_diff_deg", "geo_prune_min_confidence"),
+    "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_duplicate_distance_m", "geo_prune_max_yaw_diff_deg",
+              "geo_vote_max_yaw_diff_deg", "geo_vote_radius_m"),
     "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
                 "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "mapping_num_threads"),
 }  # fmt: skip
@@ -120,11 +121,11 @@ def camera_groups(site: Site, infos: Mapping[str, _ImageInfo],
 
 
 def read_priors(path: str | Path) -> dict[str, PosePrior]:
-    """Position priors ``{stem: {east_m, north_m, heading_deg[, confidence]}}`` (ENU about any origin)."""
+    """Position priors ``{stem: {east_m, north_m, heading_deg}}`` (ENU about any origin; other keys are ignored)."""
     data = read_json_object(path)
     try:
-        return {stem: PosePrior(float(p["east_m"]), float(p["north_m"]), float(p["heading_deg"]),
-                                float(p.get("confidence", 1.0))) for stem, p in data.items()}  # fmt: skip
+        return {stem: PosePrior(float(p["east_m"]), float(p["north_m"]), float(p["heading_deg"]))
+                for stem, p in data.items()}  # fmt: skip
     except (KeyError, TypeError, ValueError) as exc:
         raise SatsfmError(f"{path}: priors need east_m, north_m, heading_deg per image ({exc})") from None
 
@@ -136,14 +137,14 @@ def _digest(data: object) -> str:
 class _Steps:
     """Which steps are done, with the settings they ran with (``steps.json``)."""
 
-    def __init__(self, out_dir: Path, conf: SfmConfig, priors_key: str):
+    def __init__(self, out_dir: Path, conf: SfmConfig, priors_keys: Mapping[str, str]):
         self.path = out_dir / "steps.json"
         self.done = read_json_object(self.path) if self.path.exists() else {}
         self.keys = {}
         for step in STEPS:
             settings = {k: getattr(conf, k) for k in STEP_SETTINGS[step]}
-            if step in ("pairs", "prune"):
-                settings["priors"] = priors_key
+            if step in priors_keys:
+                settings["priors"] = priors_keys[step]
             self.keys[step] = _digest(settings)
         stale = next((s for s in STEPS if self.done.get(s) != self.keys[s]), None)
         if stale is not None:  # a step that must rerun invalidates every later one
@@ -163,14 +164,24 @@ def run(
     out_dir: str | Path,
     conf: SfmConfig | None = None,
     priors: Mapping[str, PosePrior] | None = None,
+    *,
+    pairs_from_priors: bool = True,
+    matches_from: str | Path | None = None,
 ) -> SfmResult:
-    """Run the SfM stage on a site into ``out_dir/sfm`` (resumable); see the module docstring."""
+    """Run the SfM stage on a site into ``out_dir/sfm`` (resumable); see the module docstring.
+
+    ``priors`` (keyed by image stem) add spatial pairs unless ``pairs_from_priors`` is False, and prune.
+    ``matches_from``: another run folder of the site whose finished features, pairs and matches a new
+    ``out_dir`` starts from (copied; they are redone where the settings differ)."""
     conf = (conf or SfmConfig()).validated()
     site = load_site(site_dir)
     sfm_dir = Path(out_dir) / "sfm"
     sfm_dir.mkdir(parents=True, exist_ok=True)
+    if matches_from is not None and not (sfm_dir / "steps.json").exists():
+        _copy_matches(Path(matches_from) / "sfm", sfm_dir)
     priors = dict(priors or {})
-    steps = _Steps(sfm_dir, conf, _digest({k: vars(v) for k, v in priors.items()}))
+    priors_key = _digest({k: vars(v) for k, v in priors.items()})
+    steps = _Steps(sfm_dir, conf, {"pairs": priors_key if pairs_from_priors else _digest({}), "prune": priors_key})
     write_json(sfm_dir / "config.json", {"site": str(Path(site_dir).resolve()), "sfm": conf.to_dict(),
                                          "num_priors": len(priors)})  # fmt: skip
     database = sfm_dir / "database.db"
@@ -196,7 +207,7 @@ def run(
         pairs_path = sfm_dir / "pairs.txt"
         with timed(timings, "pairs", progress.update):
             if not steps.is_done("pairs"):
-                write_pairs(pairs_path, select_pairs(database, names, conf, priors))
+                write_pairs(pairs_path, select_pairs(database, names, conf, priors if pairs_from_priors else {}))
                 steps.mark("pairs")
             counts["pairs"] = len(read_pairs(pairs_path))
 
@@ -209,13 +220,17 @@ def run(
         with timed(timings, "prune", progress.update):
             if not steps.is_done("prune"):
                 verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
-                pruned = prune_pairs(verified, conf, priors)
+                voted, pruned = prune_pairs(verified, conf, priors)
                 colmap.remove_pairs(database, [p.names for p in pruned])
-                write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned]})
+                overruled = {stem: vars(p) for stem, p in sorted(voted.items()) if p != priors[stem]}
+                write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned],
+                                         "overruled_priors": overruled,
+                                         "unjudged_priors": sorted(set(priors) - set(voted))})  # fmt: skip
                 steps.mark("prune")
             pruned_record = read_json_object(pruned_path)
             counts["verified_pairs"] = pruned_record["verified"]
             counts["pruned_pairs"] = len(pruned_record["pruned"])
+            counts["overruled_priors"] = len(pruned_record.get("overruled_priors", {}))
 
         with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
@@ -245,6 +260,18 @@ def run(
     return SfmResult(sfm_dir, submodels, unregistered, tuple(unreadable), summary)
 
 
+def _copy_matches(source: Path, sfm_dir: Path) -> None:
+    """The database, pair list and finished-step record of ``source`` up to the matches, into ``sfm_dir``;
+    nothing when its matches are unfinished or its pruning deleted verified pairs from its database."""
+    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    pruned = source / "pruned_pairs.json"
+    if "matches" not in done or (pruned.exists() and read_json_object(pruned)["pruned"]):
+        return
+    shutil.copyfile(source / "database.db", sfm_dir / "database.db")
+    shutil.copyfile(source / "pairs.txt", sfm_dir / "pairs.txt")
+    write_json(sfm_dir / "steps.json", {step: done[step] for step in STEPS[: STEPS.index("matches") + 1]})
+
+
 def select_pairs(database: Path, names: list[str], conf: SfmConfig, priors: Mapping[str, PosePrior]) -> list:
     """Retrieval top-N (all pairs when N covers the collection); with priors, spatial pairs plus a
     small retrieval top-k that catches images whose prior is wrong."""
@@ -267,17 +294,15 @@ def select_pairs(database: Path, names: list[str], conf: SfmConfig, priors: Mapp
 
 def prune_pairs(
     verified: list[colmap.VerifiedPair], conf: SfmConfig, priors: Mapping[str, PosePrior]
-) -> list[PrunedPair]:
+) -> tuple[dict[str, PosePrior], list[PrunedPair]]:
+    """The priors as the verified neighbours vote them, and the pairs they cut (``satsfm.sfm.doppelganger``)."""
     if conf.doppelganger == "none" or not priors:
-        return []
-    confident = sum(p.confidence >= conf.geo_prune_min_confidence for p in priors.values())
-    if confident < 2:  # a silent no-op otherwise: the classical backend's confidences stay near 0.2
-        log.warning("sfm: %d of %d pose priors reach geo_prune_min_confidence %g (the highest %.2f): geo pruning "
-                    "cuts no pair", confident, len(priors), conf.geo_prune_min_confidence,
-                    max(p.confidence for p in priors.values()))  # fmt: skip
-    return prune_by_priors(verified, priors, max_distance_m=conf.geo_prune_distance_m,
-                           max_yaw_diff_deg=conf.geo_prune_max_yaw_diff_deg,
-                           min_confidence=conf.geo_prune_min_confidence)  # fmt: skip
+        return dict(priors), []
+    voted = vote_priors(verified, priors, radius_m=conf.geo_vote_radius_m,
+                        max_yaw_diff_deg=conf.geo_vote_max_yaw_diff_deg)  # fmt: skip
+    return voted, prune_by_priors(verified, voted, max_distance_m=conf.geo_prune_distance_m,
+                                  max_yaw_diff_deg=conf.geo_prune_max_yaw_diff_deg,
+                                  max_duplicate_distance_m=conf.geo_prune_duplicate_distance_m)  # fmt: skip
 
 
 def _submodel_dirs(sfm_dir: Path) -> list[Path]:
