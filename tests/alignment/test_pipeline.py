@@ -128,3 +128,17 @@ def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
     config = json.loads((tmp_path / "config.json").read_text())
     assert config["crossview"]["backend"] == "simulated" and config["sfm"]["num_neighbors"] == 40
     assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14
+    # the second SfM pass started from the first's matches, pruned by its top-1s (30% outliers: some overruled)
+    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}
+    first, second = (json.loads((d / "sfm" / "summary.json").read_text()) for d in (tmp_path / "first", tmp_path))
+    assert first["counts"]["verified_pairs"] == second["counts"]["verified_pairs"]
+    assert second["counts"]["overruled_priors"] >= 1
+
+
+def test_satsfm_run_single_pass_maps_once(campus_walk, tmp_path):
+    argv = ["run", str(campus_walk), "--out", str(tmp_path), "--backend", "simulated", "--single-pass"]
+    assert main(argv) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["timings_s"]) == {"sfm_s", "crossview_s", "align_s"} and not (tmp_path / "first").exists()
+    assert json.loads((tmp_path / "config.json").read_text())["resolve_doppelgangers"] is False
+    assert summary["eval"]["images"]["submitted"] == 14
