@@ -12,8 +12,10 @@ import pytest
 from satsfm import sfm
 from satsfm.cli import main
 from satsfm.errors import SatsfmError
+from satsfm.io.jsonfile import write_json
 from satsfm.sfm.pairs import PosePrior
-from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel
+from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more
+from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel, write_submodel
 from satsfm.synthetic.generate import load_site_record
 
 from .conftest import centre_errors
@@ -118,6 +120,20 @@ def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_wal
     assert np.hypot(back["east_m"] - priors[far].east_m, back["north_m"] - priors[far].north_m) < 10.0
     assert not [p for p in record["pruned"] if far in (Path(n).stem for n in p["names"])]
     assert [s.names for s in pruned.submodels] == [s.names for s in result.submodels]
+
+
+def test_pruned_models_that_register_fewer_images_give_way_to_the_unpruned(walk_run, tmp_path):
+    result, out = walk_run
+    sfm_dir = tmp_path / "sfm"
+    rec = pycolmap.Reconstruction(out / "sfm" / "0")
+    rec.deregister_frame(rec.image(sorted(rec.reg_image_ids())[0]).frame_id)  # as if a cut had stranded it
+    write_submodel(rec, 0, sfm_dir / "0")
+    write_json(sfm_dir / "pruned_pairs.json", {"verified": 30, "pruned": []})
+    _keep_unpruned_if_they_register_more(out / "sfm", sfm_dir)
+    kept = sorted(d for d in sfm_dir.iterdir() if d.is_dir())
+    assert [read_submodel(d).names for d in kept] == [s.names for s in result.submodels]
+    record = json.loads((sfm_dir / "pruned_pairs.json").read_text())["kept_unpruned_models"]
+    assert (record["registered_unpruned"], record["registered_pruned"]) == (14, len(result.submodels[0].images) - 1)
 
 
 def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, tmp_path):

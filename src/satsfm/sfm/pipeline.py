@@ -6,8 +6,9 @@ step and everything after it):
 1. ``features``: SIFT per image through pycolmap, cameras from known intrinsics or estimated;
 2. ``pairs``: VLAD retrieval top-N (exhaustive for small collections), plus spatial pairs from priors;
 3. ``matches``: matching and strict geometric verification of the listed pairs;
-4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given);
-5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``.
+4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given), listed;
+5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``, from a
+   copy of the database without the pruned pairs (``database.db`` keeps every match).
 
 Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``logs/colmap.log.*``,
 ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing size), ``summary.json``.
@@ -172,7 +173,8 @@ def run(
 
     ``priors`` (keyed by image stem) add spatial pairs unless ``pairs_from_priors`` is False, and prune.
     ``matches_from``: another run folder of the site whose finished features, pairs and matches a new
-    ``out_dir`` starts from (copied; they are redone where the settings differ)."""
+    ``out_dir`` starts from (copied; they are redone where the settings differ), and whose models, mapped
+    without pruning, are kept instead when the pruned ones register fewer images."""
     conf = (conf or SfmConfig()).validated()
     site = load_site(site_dir)
     sfm_dir = Path(out_dir) / "sfm"
@@ -221,7 +223,6 @@ def run(
             if not steps.is_done("prune"):
                 verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
                 voted, pruned = prune_pairs(verified, conf, priors)
-                colmap.remove_pairs(database, [p.names for p in pruned])
                 overruled = {stem: vars(p) for stem, p in sorted(voted.items()) if p != priors[stem]}
                 write_json(pruned_path, {"verified": len(verified), "pruned": [p.to_dict() for p in pruned],
                                          "overruled_priors": overruled,
@@ -235,7 +236,15 @@ def run(
         with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
                 calibrate = conf.self_calibrate and any(spec is None for spec, _ in groups)
-                _map(database, site, sfm_dir, conf, len(names), calibrate=calibrate)
+                # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches stay
+                # whole for another pruning, and for a second pass that starts from them
+                mapping_db = sfm_dir / "mapping.db"
+                shutil.copyfile(database, mapping_db)
+                colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
+                _map(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate)
+                mapping_db.unlink()
+                if matches_from is not None and counts["pruned_pairs"]:
+                    _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
                 steps.mark("mapping")
     progress.close()
 
@@ -261,15 +270,36 @@ def run(
 
 
 def _copy_matches(source: Path, sfm_dir: Path) -> None:
-    """The database, pair list and finished-step record of ``source`` up to the matches, into ``sfm_dir``;
-    nothing when its matches are unfinished or its pruning deleted verified pairs from its database."""
+    """The database, pair list and finished-step record of ``source`` up to the matches, into ``sfm_dir``
+    (nothing when its matches are unfinished)."""
     done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
-    pruned = source / "pruned_pairs.json"
-    if "matches" not in done or (pruned.exists() and read_json_object(pruned)["pruned"]):
+    if "matches" not in done:
         return
     shutil.copyfile(source / "database.db", sfm_dir / "database.db")
     shutil.copyfile(source / "pairs.txt", sfm_dir / "pairs.txt")
     write_json(sfm_dir / "steps.json", {step: done[step] for step in STEPS[: STEPS.index("matches") + 1]})
+
+
+def _keep_unpruned_if_they_register_more(source: Path, sfm_dir: Path) -> None:
+    """Replace the pruned models in ``sfm_dir`` by ``source``'s when those register more images: cuts that
+    cost registrations hit true pairs, where priors were wrong together over a stretch of a walk (the
+    degraded step-3 campus, 40 views: 24 pairs cut, 39 registered in one model -> 37 in three, and the
+    run's final P90 3.4 -> 70 m; sparse: 66 cut, 40 in one -> 39 in four). Noted in ``pruned_pairs.json``."""
+    if not (source / "summary.json").exists():
+        return
+    before = read_json_object(source / "summary.json")["num_registered"]
+    after = len({name for d in _submodel_dirs(sfm_dir) for name in read_submodel(d).names})  # models may share one
+    if after >= before:
+        return
+    log.warning("sfm: the pruned models register %d images, the unpruned ones of %s %d: keeping those", after,
+                source, before)  # fmt: skip
+    for d in _submodel_dirs(sfm_dir):
+        shutil.rmtree(d)
+    for d in _submodel_dirs(source):
+        shutil.copytree(d, sfm_dir / d.name)
+    record = read_json_object(sfm_dir / "pruned_pairs.json")
+    record["kept_unpruned_models"] = {"from": str(source), "registered_unpruned": before, "registered_pruned": after}
+    write_json(sfm_dir / "pruned_pairs.json", record)
 
 
 def select_pairs(database: Path, names: list[str], conf: SfmConfig, priors: Mapping[str, PosePrior]) -> list:
