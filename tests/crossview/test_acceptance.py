@@ -1,0 +1,43 @@
+"""The classical matcher's acceptance on the generator's default campus (slow)."""
+
+import numpy as np
+import pytest
+
+from satsfm.crossview.hypotheses import read_hypotheses
+from satsfm.geo.angles import angle_diff_deg
+from satsfm.io.site import load_site
+from satsfm.run import run
+from satsfm.synthetic.config import SynthConfig
+from satsfm.synthetic.generate import load_site_record, synthesize_site
+
+pytestmark = pytest.mark.slow
+
+
+def _errors(run_dir, site_dir):
+    """Per image: the top-1's horizontal and heading errors and the best horizontal error of its top 5."""
+    hyps = read_hypotheses(run_dir / "crossview" / "hypotheses.json")
+    refs = load_site(site_dir).reference_extrinsics()
+    record, _ = load_site_record(site_dir)
+    rows = []
+    for stem, im in hyps.images.items():
+        east, north, _ = hyps.frame.enu_from_lla(refs[stem].lat_deg, refs[stem].lon_deg, 0.0)
+        d = [float(np.hypot(h.east_m - east, h.north_m - north)) for h in im.hypotheses]
+        heading_error = angle_diff_deg(im.top.heading_deg, record["images"][stem]["heading_true_deg"])
+        rows.append((d[0], abs(float(heading_error)), min(d)))
+    return np.array(rows)
+
+
+def test_the_default_campus_is_localized_after_the_doppelganger_pass(tmp_path):
+    """``satsfm synth campus`` as shipped (60 views, the full loop: both buildings of each identical pair
+    seen). A single pass glues the look-alikes in SfM, whose up is then not trusted: top-1 within 5 m 65%,
+    best of 5 82%. The second pass, pruned by the first's top-1s, maps the loop as one model, and the
+    matcher gets SfM's gravity and ground: measured top-1 93%, best of 5 98%, median 0.51 m / 0.6 deg."""
+    site_dir = synthesize_site(SynthConfig(scenario="campus"), tmp_path / "site")
+    run(site_dir, tmp_path / "run")
+    for label, folder in (("first pass", tmp_path / "run" / "first"), ("second pass", tmp_path / "run")):
+        e = _errors(folder, site_dir)
+        print(f"{label}: top-1 within 5 m {np.mean(e[:, 0] <= 5):.2f}, best of 5 {np.mean(e[:, 2] <= 5):.2f}, "
+              f"median {np.median(e[:, 0]):.2f} m / {np.median(e[:, 1]):.2f} deg")  # fmt: skip
+    assert len(e) == 60
+    assert np.mean(e[:, 0] <= 5.0) >= 0.70 and np.mean(e[:, 2] <= 5.0) >= 0.90
+    assert np.median(e[:, 0]) <= 3.0 and np.median(e[:, 1]) <= 3.0
