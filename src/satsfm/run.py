@@ -66,22 +66,19 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             hyps = crossview_run(site.root, out_dir, conf.crossview)
         with timed(timings, "sfm"):
             sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
-    elif conf.resolve_doppelgangers and conf.sfm.doppelganger != "none":
-        first = out_dir / "first"
-        with timed(timings, "first_sfm"):
-            sfm = sfm_run(site.root, first, conf.sfm)
-        with timed(timings, "first_crossview"):
-            hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels)
-        with timed(timings, "sfm"):
-            sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), pairs_from_priors=False,
-                          matches_from=first)  # fmt: skip
-        with timed(timings, "crossview"):
-            crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first)
     else:
-        with timed(timings, "sfm"):
-            sfm = sfm_run(site.root, out_dir, conf.sfm)
-        with timed(timings, "crossview"):
-            crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels)
+        two_passes = conf.resolve_doppelgangers and conf.sfm.doppelganger != "none"
+        first, prefix = (out_dir / "first", "first_") if two_passes else (out_dir, "")
+        with timed(timings, prefix + "sfm"):
+            sfm = sfm_run(site.root, first, conf.sfm)
+        with timed(timings, prefix + "crossview"):
+            hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels)
+        if two_passes:
+            with timed(timings, "sfm"):
+                sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps),
+                              pairs_from_priors=False, matches_from=first)  # fmt: skip
+            with timed(timings, "crossview"):
+                crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first)
     with timed(timings, "align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}

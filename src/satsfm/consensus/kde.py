@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from satsfm.geo.angles import wrap_deg
+from satsfm.geo.angles import mean_angle_deg, wrap_deg
 from satsfm.geo.orientation import rot_z_deg
 from satsfm.geo.similarity import fit_similarity
 
@@ -223,7 +223,7 @@ def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusCon
     with the inliers' heading votes: on a nearly straight walk positions pin the yaw poorly, headings do."""
     fit = fit_similarity(q, p)
     yaw_positions = float(np.degrees(np.arctan2(fit.rotation[0, 1], fit.rotation[0, 0])))
-    yaw_headings = float(np.degrees(np.angle(np.exp(1j * np.radians(phi_deg)).mean())))
+    yaw_headings = mean_angle_deg(phi_deg)
     spread_m = fit.scale * float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).mean()))
     var_positions = np.degrees(conf.origin_bandwidth_m / max(spread_m, 1e-9)) ** 2 / len(q)
     var_headings = conf.rotation_bandwidth_deg**2 / len(q)

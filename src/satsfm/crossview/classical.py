@@ -25,10 +25,9 @@ Per image (crossview_methods.md sections 2d and 6.3):
    demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
    channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
    image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s, 1.92-2.28 s with SfM's
-   pitch offsets at every heading (and 2.51-2.62 s against 2.12-2.54 s in other runs before headings 90
-   deg apart shared a template: this machine's speed drifts 10-30%; with ``scipy.fft`` 5-15% slower);
-   3.03 s without SfM (3.71 s before the shared template), five pitches about the vanishing point's.
+   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s (1.92-2.28 s with SfM's
+   pitch offsets at every heading; this machine's speed drifts 10-30%, so only interleaved runs compare;
+   with ``scipy.fft`` 5-15% slower); 3.03 s without SfM, five pitches about the vanishing point's.
 2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
    each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
    2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /

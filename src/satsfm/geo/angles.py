@@ -12,6 +12,12 @@ def wrap_deg(angle_deg: ArrayLike) -> np.ndarray | float:
     return float(wrapped) if wrapped.ndim == 0 else wrapped
 
 
+def mean_angle_deg(angles_deg: ArrayLike) -> float:
+    """The mean direction of angles in degrees (on the circle: 350 and 10 average to 0), in [-180, 180]."""
+    a = np.radians(np.asarray(angles_deg, dtype=float))
+    return float(np.degrees(np.arctan2(np.sin(a).mean(), np.cos(a).mean())))
+
+
 def angle_diff_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> np.ndarray | float:
     """Signed smallest difference ``a - b`` in degrees, in [-180, 180)."""
     return wrap_deg(np.asarray(a_deg, dtype=float) - np.asarray(b_deg, dtype=float))

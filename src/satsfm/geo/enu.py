@@ -13,6 +13,8 @@ import numpy as np
 import pyproj
 from numpy.typing import ArrayLike
 
+from satsfm.geo.angles import mean_angle_deg
+
 
 @dataclass(frozen=True)
 class LocalEnu:
@@ -32,8 +34,7 @@ class LocalEnu:
     def from_mean(cls, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike | None = None) -> LocalEnu:
         """A frame about the mean of geodetic points (longitudes averaged on the circle)."""
         lat = np.asarray(lat_deg, dtype=float)
-        lon = np.radians(np.asarray(lon_deg, dtype=float))
-        mean_lon_deg = float(np.degrees(np.arctan2(np.sin(lon).mean(), np.cos(lon).mean())))
+        mean_lon_deg = mean_angle_deg(lon_deg)
         mean_alt_m = 0.0 if alt_m is None else float(np.mean(alt_m))
         return cls(float(lat.mean()), mean_lon_deg, mean_alt_m)
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from satsfm.geo.angles import angle_diff_deg
+from satsfm.geo.angles import angle_diff_deg, mean_angle_deg
 from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import Pair, PosePrior
 
@@ -80,9 +80,7 @@ def vote_priors(
             continue
         backers = agree[int(np.argmax(votes))]
         east, north = np.median(xy[backers], axis=0)
-        h = np.radians(heading[backers])
-        mean_heading = float(np.degrees(np.arctan2(np.sin(h).mean(), np.cos(h).mean())))
-        voted[stem] = PosePrior(float(east), float(north), mean_heading)
+        voted[stem] = PosePrior(float(east), float(north), mean_angle_deg(heading[backers]))
     return voted
 
 
