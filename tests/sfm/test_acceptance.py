@@ -74,15 +74,16 @@ def test_two_zones_give_two_submodels(tmp_path):
         if n >= 10:  # each is right (a planar start once built one 10.5 m off, upside down)
             assert median_m <= 0.5
             assert up_deg <= 2.0
-    # Not yet met: one submodel per zone. Zone 0 maps into one (55 images, registration at >= 12 inliers and
-    # ratio 0.15; at 20 / 0.25 it was 33 + 21); zone 1 stays in three (26 / 24 / 6). Its four views of
-    # bare lawn (0112-0115) match nothing, but the loop closes past them; it breaks at 0079 | 0080 and
-    # 0085 | 0086, where the views see only the divider, about 120 m off: the pairs verify (464 and 255
-    # inliers), but a 2.6 m step gives its points about 1.2 deg of parallax, under the mapper's 1.5 deg,
-    # so the last image of a model holds few points (15-166) and the next finds 3-8 2D-3D matches in it.
-    # Tried (session 8): triangulation and filter angles 0.5 / 0.75 deg (33 + 18 + 3 + 3; unchanged),
-    # hierarchical mapping with 30-60 image leaves (26 / 24 / 8-9), global mapping (glues both zones: one
-    # model, 108 m median error after a similarity fit), more registration trials or fewer inliers.
+    # Not met: one submodel per zone. Zone 0 maps into one (55 images). Zone 1 is a chain, not a loop: its
+    # views of bare lawn (0112-0115) match nothing and 0111 / 0116 share no verified pair, so its halves
+    # (0086-0111 and 0116-0119 + 0060-0079) meet only through 0080-0085, views of grass and the divider 100-
+    # 125 m away. Those map into a third model (6 images, 1.2 m median error by themselves) whose 938 points
+    # all lie on the divider: the ground gives 4-8 raw matches among ~1400 keypoints a pair 2.6 m apart.
+    # Every bridge measured gets the scale wrong across them: triangulation and filter angles 0.5 deg (one
+    # 55-image model, local scale 11.5 -> 5.75 across them, 8.4 m median), affine-shape SIFT (55, scale
+    # / 21, 12.7 m), DSP-SIFT (33 + 18, 3.8 m), GLOMAP on zone 1 alone (56, 10.6 m); two-view tracks kept,
+    # lower registration inlier counts, hierarchical mapping with 30-60 image leaves: still 3 models; global
+    # mapping of both zones glues them (108 m). Two-zones seeds 1-3 (random blocks): 5, 2 and 12 submodels.
     assert len(result.submodels) <= 4
     assert result.summary["num_registered"] >= 110
 

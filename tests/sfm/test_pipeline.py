@@ -13,8 +13,9 @@ from satsfm import sfm
 from satsfm.cli import main
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import write_json
+from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import PosePrior
-from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more
+from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more, submodel_links
 from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel, write_submodel
 from satsfm.synthetic.generate import load_site_record
 
@@ -48,11 +49,33 @@ def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
             print(f"  pitch error median {np.median(np.abs(pitch_error)):.2f} deg, "
                   f"roll {np.median(np.abs(roll_error)):.2f} deg")  # fmt: skip
             assert np.median(np.abs(pitch_error)) <= 0.5 and np.median(np.abs(roll_error)) <= 0.5
+    # a split walk's pieces are linked by the verified pairs across the weak view; one piece has no link
+    links = result.summary["submodel_links"]
+    if len(result.submodels) == 1:
+        assert links == []
+    else:
+        assert [link["submodels"] for link in links] == [[0, 1]] and links[0]["verified_pairs"] >= 1
     gravity = gravity_pitch_roll_deg(result.submodels)
     assert set(gravity) == {im.name[:-4] for sub in result.submodels for im in sub.images}
     for name in ("cameras.bin", "images.bin", "points3D.bin", "submodel.json"):
         assert (out / "sfm" / "0" / name).exists()
     assert read_submodel(out / "sfm" / "0").names == result.submodels[0].names
+
+
+def test_submodel_links_count_shared_images_and_pairs_across_but_not_cut_ones():
+    def pair(a, b, n):
+        return VerifiedPair((a, b), np.zeros((n, 2), int), "CALIBRATED", 0.0)
+
+    models = [{"a", "b", "c"}, {"c", "d"}, {"e"}]
+    verified = [pair("a", "b", 90), pair("b", "d", 40), pair("a", "d", 60), pair("c", "d", 99), pair("a", "e", 35),
+                pair("d", "e", 50), pair("b", "x", 70)]  # fmt: skip
+    links = submodel_links(verified, models, cut={("d", "e")})
+    assert links == [
+        {"submodels": [0, 1], "shared_images": 1, "verified_pairs": 2, "max_inliers": 60},  # c-d lies inside model 1
+        {"submodels": [0, 2], "shared_images": 0, "verified_pairs": 1, "max_inliers": 35},
+    ]
+    assert submodel_links(verified, models, cut=set())[-1] == {"submodels": [1, 2], "shared_images": 0,
+                                                                "verified_pairs": 1, "max_inliers": 50}  # fmt: skip
 
 
 def test_pairs_come_from_retrieval_and_logs_go_to_a_file(walk_run):

@@ -8,15 +8,18 @@ step and everything after it):
 3. ``matches``: matching and strict geometric verification of the listed pairs;
 4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given), listed;
 5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``, from a
-   copy of the database without the pruned pairs (``database.db`` keeps every match).
+   copy of the database without the pruned pairs (``database.db`` keeps every match); what still relates
+   the models it left apart goes to ``submodel_links.json``.
 
-Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``logs/colmap.log.*``,
-``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing size), ``summary.json``.
+Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``submodel_links.json``,
+``logs/colmap.log.*``, ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing
+size), ``summary.json``.
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import logging
 import shutil
@@ -245,11 +248,15 @@ def run(
                 mapping_db.unlink()
                 if matches_from is not None and counts["pruned_pairs"]:
                     _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
+                _write_links(database, sfm_dir, conf)
                 steps.mark("mapping")
     progress.close()
 
     submodels = tuple(read_submodel(d) for d in _submodel_dirs(sfm_dir))
     registered = {n for s in submodels for n in s.names}
+    if not (sfm_dir / "submodel_links.json").exists():  # mapped by a version without it
+        _write_links(database, sfm_dir, conf)
+    links = read_json_object(sfm_dir / "submodel_links.json")["links"]
     unregistered = tuple(n for n in names if n not in registered)
     summary = {
         "num_images": len(site.image_paths),
@@ -258,15 +265,59 @@ def run(
         "unregistered": list(unregistered),
         "unreadable": unreadable,
         "counts": counts,
+        "submodel_links": links,
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
     }
     write_json(sfm_dir / "summary.json", summary)
     log.info(
-        "sfm: %d/%d images registered in %d submodel(s) %s, %d pairs, %d verified, %d pruned, %.0f s -> %s",
-        len(registered), len(site.image_paths), len(submodels), [len(s.images) for s in submodels],
+        "sfm: %d/%d images registered in %d submodel(s) %s with %d link(s) between them, %d pairs, %d verified, "
+        "%d pruned, %.0f s -> %s",
+        len(registered), len(site.image_paths), len(submodels), [len(s.images) for s in submodels], len(links),
         counts["pairs"], counts["verified_pairs"], counts["pruned_pairs"], sum(timings.values()), sfm_dir,
     )  # fmt: skip
     return SfmResult(sfm_dir, submodels, unregistered, tuple(unreadable), summary)
+
+
+def submodel_links(
+    verified: list[colmap.VerifiedPair], names_by_submodel: list[set[str]], cut: set[tuple[str, str]]
+) -> list[dict]:
+    """What relates each two submodels that the mapper left apart: the images both hold, and the verified
+    pairs it mapped with (not ``cut``) from an image of one to an image of the other that the first does
+    not hold. A weak link within one place (two-zones, 120 views: zone 1's three pieces are linked by 4 and 7
+    pairs of up to 255 inliers through views of a far wall) or a stray pair between two places (its zones:
+    1 pair, 36 inliers)."""
+    links: dict[tuple[int, int], dict] = {}
+
+    def link(i: int, j: int) -> dict:
+        empty = {"submodels": [i, j], "shared_images": 0, "verified_pairs": 0, "max_inliers": 0}
+        return links.setdefault((i, j), empty)
+
+    models_of: dict[str, set[int]] = {}
+    for k, names in enumerate(names_by_submodel):
+        for name in names:
+            models_of.setdefault(name, set()).add(k)
+    for i, j in itertools.combinations(range(len(names_by_submodel)), 2):
+        if shared := len(names_by_submodel[i] & names_by_submodel[j]):
+            link(i, j)["shared_images"] = shared
+    for pair in verified:
+        if pair.names in cut:
+            continue
+        in_a, in_b = (models_of.get(name, set()) for name in pair.names)
+        for i, j in {tuple(sorted(ij)) for ij in itertools.product(in_a - in_b, in_b - in_a)}:
+            entry = link(i, j)
+            entry["verified_pairs"] += 1
+            entry["max_inliers"] = max(entry["max_inliers"], len(pair.inlier_matches))
+    return [links[k] for k in sorted(links)]
+
+
+def _write_links(database: Path, sfm_dir: Path, conf: SfmConfig) -> None:
+    """``submodel_links.json``: :func:`submodel_links` of the models mapped, over the pairs they were mapped
+    from (all verified pairs when the unpruned models were kept)."""
+    record = read_json_object(sfm_dir / "pruned_pairs.json")
+    cut = set() if "kept_unpruned_models" in record else {tuple(p["names"]) for p in record["pruned"]}
+    names = [set(read_submodel(d).names) for d in _submodel_dirs(sfm_dir)]
+    verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
+    write_json(sfm_dir / "submodel_links.json", {"links": submodel_links(verified, names, cut)})
 
 
 def _copy_matches(source: Path, sfm_dir: Path) -> None:
