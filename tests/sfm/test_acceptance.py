@@ -77,8 +77,8 @@ def test_two_zones_give_two_submodels(tmp_path):
     # Not met: one submodel per zone. Zone 0 maps into one (55 images). Zone 1 is a chain, not a loop: its
     # views of bare lawn (0112-0115) match nothing and 0111 / 0116 share no verified pair, so its halves
     # (0086-0111 and 0116-0119 + 0060-0079) meet only through 0080-0085, views of grass and the divider 100-
-    # 125 m away. Those map into a third model (6 images, 1.2 m median error by themselves) whose 938 points
-    # all lie on the divider: the ground gives 4-8 raw matches among ~1400 keypoints a pair 2.6 m apart.
+    # 125 m away. Those map into a third model (6 images, 1.05 m median error by themselves) whose 938 points
+    # all lie on the divider: of the ground's ~1400 keypoints, 4-8 match between views 2.6 m apart.
     # Every bridge measured gets the scale wrong across them: triangulation and filter angles 0.5 deg (one
     # 55-image model, local scale 11.5 -> 5.75 across them, 8.4 m median), affine-shape SIFT (55, scale
     # / 21, 12.7 m), DSP-SIFT (33 + 18, 3.8 m), GLOMAP on zone 1 alone (56, 10.6 m); two-view tracks kept,
