@@ -85,7 +85,11 @@ class SfmConfig:
     abs_pose_min_inlier_ratio: float = 0.15
     """Registration of a new image (COLMAP: 30 inliers at ratio 0.25): verified pairs already have >= 30
     inliers at ratio 0.6, and where a walk turns a corner the next image sees few of the triangulated
-    points (two-zones, 120 images: 20 / 0.25 leave 5 submodels, 12 / 0.15 leave 4, zone 0 in one)."""
+    points (two-zones, 120 images: 20 / 0.25 leave 5 submodels, 12 / 0.15 leave 4, zone 0 in one). The cost:
+    weak registrations get through (there, zone 0's 55 views 0.27 m off in the median after a similarity
+    fit, one 7.9 m; at 30 / 0.25, 33 + 21 views, at most 0.13 m). End to end the relaxed ones win: the
+    scenario suite (40 views) at 30 / 0.25 ends with fewer views within 5 m on two-zones (82.5% -> 70%),
+    degraded 3 (92.5% -> 77.5%) and degraded 4 (82.5% -> 72.5%), the same on the other five."""
     self_calibrate: bool = True
     """Estimated cameras: map once with the focal prior fixed, refine the cameras on the largest model
     by bundle adjustment, then map again with them (Lund: 2 -> 29 of 29 images registered)."""
