@@ -23,7 +23,7 @@ import itertools
 import json
 import logging
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -236,8 +236,10 @@ def run(
             counts["pruned_pairs"] = len(pruned_record["pruned"])
             counts["overruled_priors"] = len(pruned_record.get("overruled_priors", {}))
 
+        links_path = sfm_dir / "submodel_links.json"
         with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
+                links_path.unlink(missing_ok=True)  # of the models about to be replaced: redone after mapping
                 calibrate = conf.self_calibrate and any(spec is None for spec, _ in groups)
                 # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches stay
                 # whole for another pruning, and for a second pass that starts from them
@@ -248,15 +250,14 @@ def run(
                 mapping_db.unlink()
                 if matches_from is not None and counts["pruned_pairs"]:
                     _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
-                _write_links(database, sfm_dir, conf)
                 steps.mark("mapping")
     progress.close()
 
     submodels = tuple(read_submodel(d) for d in _submodel_dirs(sfm_dir))
     registered = {n for s in submodels for n in s.names}
-    if not (sfm_dir / "submodel_links.json").exists():  # mapped by a version without it
-        _write_links(database, sfm_dir, conf)
-    links = read_json_object(sfm_dir / "submodel_links.json")["links"]
+    if not links_path.exists():  # mapping just ran, or ran in a version without the file
+        _write_links(links_path, database, submodels, read_json_object(pruned_path), conf.min_num_inliers)
+    links = read_json_object(links_path)["links"]
     unregistered = tuple(n for n in names if n not in registered)
     summary = {
         "num_images": len(site.image_paths),
@@ -310,14 +311,13 @@ def submodel_links(
     return [links[k] for k in sorted(links)]
 
 
-def _write_links(database: Path, sfm_dir: Path, conf: SfmConfig) -> None:
-    """``submodel_links.json``: :func:`submodel_links` of the models mapped, over the pairs they were mapped
-    from (all verified pairs when the unpruned models were kept)."""
-    record = read_json_object(sfm_dir / "pruned_pairs.json")
-    cut = set() if "kept_unpruned_models" in record else {tuple(p["names"]) for p in record["pruned"]}
-    names = [set(read_submodel(d).names) for d in _submodel_dirs(sfm_dir)]
-    verified = colmap.read_verified_pairs(database, conf.min_num_inliers)
-    write_json(sfm_dir / "submodel_links.json", {"links": submodel_links(verified, names, cut)})
+def _write_links(path: Path, database: Path, submodels: Sequence[Submodel], pruned_record: dict,
+                 min_num_inliers: int) -> None:  # fmt: skip
+    """:func:`submodel_links` of ``submodels`` over the pairs they were mapped from: the verified ones less
+    the pruned, or all of them when the unpruned models were kept."""
+    cut = set() if "kept_unpruned_models" in pruned_record else {tuple(p["names"]) for p in pruned_record["pruned"]}
+    verified = colmap.read_verified_pairs(database, min_num_inliers)
+    write_json(path, {"links": submodel_links(verified, [set(s.names) for s in submodels], cut)})
 
 
 def _copy_matches(source: Path, sfm_dir: Path) -> None:
