@@ -77,6 +77,18 @@ def write_site(
     return root
 
 
+def undistorted(image: np.ndarray, camera) -> np.ndarray:
+    """``image`` as the pinhole part of a synthetic ``camera`` (``satsfm.synthetic.render.Camera``) sees it:
+    undistorted, as the cross-view matcher works (nearest neighbour, so masks stay masks)."""
+    import cv2
+
+    if not (camera.k1 or camera.k2):
+        return image
+    K = camera.camera_matrix
+    maps = cv2.initUndistortRectifyMap(K, camera.distortion, None, K, (camera.width, camera.height), cv2.CV_32FC1)
+    return cv2.remap(image, *maps, cv2.INTER_NEAREST)
+
+
 @pytest.fixture(scope="session")
 def campus_walk(tmp_path_factory):
     """A synthetic site: 14 images along 20% of the campus loop (about 2.4 m apart)."""
@@ -85,3 +97,16 @@ def campus_walk(tmp_path_factory):
 
     conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11)
     return synthesize_site(conf, tmp_path_factory.mktemp("sfm") / "synth-campus-walk")
+
+
+@pytest.fixture(scope="session")
+def one_camera_walk(tmp_path_factory):
+    """The campus walk's path taken by the generator's first collection: one 70 deg pinhole camera at
+    -6 +- 2 deg of pitch and 1.6 m, for tests that isolate one mechanism of the matcher from what the
+    several devices of the default collection add (their fields of view, heights and pitches)."""
+    from satsfm.synthetic.config import SynthConfig
+    from satsfm.synthetic.generate import synthesize_site
+
+    conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11, cameras=1,
+                       pitch_deg=-6.0, pitch_jitter_deg=2.0, camera_height_jitter_m=0.0)  # fmt: skip
+    return synthesize_site(conf, tmp_path_factory.mktemp("walk") / "synth-campus-walk-one-camera")

@@ -19,6 +19,10 @@ def _cmd_score(args: argparse.Namespace) -> int:
     from satsfm.io.jsonfile import write_json
 
     score = score_site(args.site_dir, args.pred_dir, heading_convention=args.heading_convention)
+    if score.n_simulated:
+        print(f"warning: {score.n_simulated} of these predictions come from a SIMULATION (the simulated backend "
+              "draws its hypotheses from reference/): the scores below are not a localization result",
+              file=sys.stderr)  # fmt: skip
     print(f"site {score.site}: {score.n_scored}/{score.n_reference} images scored, {len(score.missing)} missing")
     if score.missing:
         print(f"  missing: {', '.join(score.missing[:5])}{' ...' if len(score.missing) > 5 else ''}")
@@ -71,8 +75,10 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         half_extent_m=args.half_extent,
         gsd_m=args.gsd,
         ortho=OrthoLook(lean_deg=args.ortho_lean),
+        cameras=args.cameras,
+        exif_strip_fraction=args.exif_strip,
     )
-    out = synthesize_site(conf, args.out, overwrite=args.overwrite)
+    out = synthesize_site(conf, args.out, overwrite=args.overwrite, heldout=args.heldout)
     print(f"synthetic {conf.scenario} site written to {out}")
     return 0
 
@@ -84,17 +90,21 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     conf = sfm.SfmConfig(
         num_neighbors=args.neighbors,
         num_threads=args.threads,
-        intrinsics=args.intrinsics,
         max_image_size=args.max_image_size,
         doppelganger=args.doppelganger,
         seed=args.seed,
     )
     priors = read_priors(args.priors) if args.priors else None
-    result = sfm.run(args.site_dir, args.out, conf, priors=priors)
+    result = sfm.run(args.site_dir, args.out, conf, priors=priors, calibration=args.calibration)
     sizes = ", ".join(str(len(s.images)) for s in result.submodels) or "none"
     print(f"{result.summary['num_registered']}/{result.summary['num_images']} images registered in "
           f"{len(result.submodels)} submodel(s) ({sizes}); results in {result.out_dir}")  # fmt: skip
     return 0
+
+
+def _add_calibration_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--calibration", type=Path, help="JSON of known intrinsics per image or camera (README: "
+                   "Cameras), used as given; the other cameras come from EXIF and SfM")  # fmt: skip
 
 
 def _add_crossview_arguments(p: argparse.ArgumentParser) -> None:
@@ -131,7 +141,7 @@ def _cmd_crossview(args: argparse.Namespace) -> int:
     from satsfm.sfm.submodel import read_submodels
 
     submodels = read_submodels(args.out) if (Path(args.out) / "sfm" / "summary.json").exists() else []
-    hyps = run(args.site_dir, args.out, _crossview_config(args), submodels=submodels)
+    hyps = run(args.site_dir, args.out, _crossview_config(args), submodels=submodels, calibration=args.calibration)
     label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
     registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)
     print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each "
@@ -156,7 +166,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from satsfm.sfm import SfmConfig
 
     conf = RunConfig(crossview=_crossview_config(args), sfm=SfmConfig(num_threads=args.threads),
-                     resolve_doppelgangers=not args.single_pass, priors_for_sfm=args.priors_for_sfm)  # fmt: skip
+                     resolve_doppelgangers=not args.single_pass, priors_for_sfm=args.priors_for_sfm,
+                     calibration=None if args.calibration is None else str(args.calibration))  # fmt: skip
     summary = run(args.site_dir, args.out, conf)
     if "eval" in summary:
         print((Path(args.out) / "eval" / "tables.md").read_text())
@@ -222,7 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--half-extent", type=float, default=150.0, help="site half size, m (ortho covers twice this)")
     p.add_argument("--gsd", type=float, default=0.5, help="ortho ground sample distance, m")
     p.add_argument("--ortho-lean", type=float, default=0.0, help="off-nadir lean of the ortho, deg")
+    p.add_argument("--cameras", type=int, default=3, help="devices in the collection (default 3; 1: one pinhole)")
+    p.add_argument("--exif-strip", type=float, default=0.0, help="fraction of images written without EXIF")
     p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
+    p.add_argument("--heldout", action="store_true", help="allow a held-out seed (9001-9010), to measure on it")
     p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("sfm", help="SfM submodels of a site's ground images (pycolmap), into OUT/sfm/")
@@ -232,21 +246,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "pairs and geo pruning")  # fmt: skip
     p.add_argument("--neighbors", type=int, default=40, help="retrieval pairs per image (default 40)")
     p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
-    p.add_argument(
-        "--intrinsics",
-        choices=["auto", "reference", "estimate"],
-        default="auto",
-        help="cameras from reference/ JSON when present (auto), required (reference), or estimated",
-    )
     p.add_argument("--max-image-size", type=int, default=1600, help="longest side for SIFT, px (default 1600)")
     p.add_argument("--doppelganger", choices=["geo", "none"], default="geo", help="doppelganger pruning")
     p.add_argument("--seed", type=int, default=0)
+    _add_calibration_argument(p)
     p.set_defaults(func=_cmd_sfm)
 
     p = sub.add_parser("crossview", help="cross-view pose hypotheses of every ground image, into OUT/crossview/")
     p.add_argument("site_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/crossview/)")
     _add_crossview_arguments(p)
+    _add_calibration_argument(p)
     p.set_defaults(func=_cmd_crossview)
 
     p = sub.add_parser("align", help="consensus, alignment with splits and geo-referenced outputs of a run folder")
@@ -266,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--priors-for-sfm", action="store_true",
                    help="cross-view first, without SfM; its top-1s SfM's priors for pairs and pruning")  # fmt: skip
     _add_crossview_arguments(p)
+    _add_calibration_argument(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("demo", help="synthesize the campus scenario, run everything on it, write the report")

@@ -25,7 +25,7 @@ from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
-from satsfm.evaluation.summaries import evaluate
+from satsfm.evaluation.summaries import evaluate_if_reference
 from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
 from satsfm.sfm import SfmConfig
@@ -45,6 +45,9 @@ class RunConfig:
     """SfM and cross-view twice: the first pass's top-1s prune SfM's doppelganger edges (module docstring)."""
     priors_for_sfm: bool = False
     """Cross-view first, without SfM gravity, its top-1s SfM's priors for spatial pairs and pruning."""
+    calibration: str | None = None
+    """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
+    from EXIF and SfM's self-calibration."""
 
 
 def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
@@ -63,27 +66,29 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
 
     if conf.priors_for_sfm:
         with timed(timings, "crossview"):
-            hyps = crossview_run(site.root, out_dir, conf.crossview)
+            hyps = crossview_run(site.root, out_dir, conf.crossview, calibration=conf.calibration)
         with timed(timings, "sfm"):
-            sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps))
+            sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), calibration=conf.calibration)
     else:
         two_passes = conf.resolve_doppelgangers and conf.sfm.doppelganger != "none"
         first, prefix = (out_dir / "first", "first_") if two_passes else (out_dir, "")
         with timed(timings, prefix + "sfm"):
-            sfm = sfm_run(site.root, first, conf.sfm)
+            sfm = sfm_run(site.root, first, conf.sfm, calibration=conf.calibration)
         with timed(timings, prefix + "crossview"):
-            hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels)
+            hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels,
+                                 calibration=conf.calibration)  # fmt: skip
         if two_passes:
             with timed(timings, "sfm"):
                 sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps),
-                              pairs_from_priors=False, matches_from=first)  # fmt: skip
+                              pairs_from_priors=False, matches_from=first, calibration=conf.calibration)  # fmt: skip
             with timed(timings, "crossview"):
-                crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first)
+                crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,
+                              calibration=conf.calibration)  # fmt: skip
     with timed(timings, "align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
-    if site.reference_paths:
-        summary["eval"] = evaluate(out_dir, site.root)
+    if (scores := evaluate_if_reference(out_dir, site.root)) is not None:
+        summary["eval"] = scores
     write_json(out_dir / "summary.json", summary)
     report = write_report(out_dir, site.root)
     log.info("run: done in %.0f s; submission in %s, report %s", sum(timings.values()),
@@ -97,13 +102,11 @@ def demo(
     """Synthesize the ``campus`` scenario into ``out_dir/site`` (reused when it is already there) and run
     everything on it into ``out_dir/run``; returns the report's path."""
     from satsfm.synthetic.config import SynthConfig
-    from satsfm.synthetic.generate import load_site_record, synthesize_site
+    from satsfm.synthetic.generate import ensure_site
 
     out_dir = Path(out_dir)
     synth = SynthConfig(scenario="campus", n_images=n_images, loop_fraction=0.5, half_extent_m=half_extent_m,
-                        seed=seed).validated()  # fmt: skip
-    site_dir = out_dir / "site"
-    if not (site_dir / "site.json").exists() or load_site_record(site_dir)[1] != synth:
-        synthesize_site(synth, site_dir, overwrite=True)
+                        seed=seed)  # fmt: skip
+    site_dir = ensure_site(synth, out_dir / "site")
     run(site_dir, out_dir / "run", RunConfig(crossview=CrossviewConfig(backend=backend, seed=seed)))
     return out_dir / "run" / "report.html"

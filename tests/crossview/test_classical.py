@@ -16,6 +16,7 @@ from satsfm.geo.raster import GeoRaster
 from satsfm.geo.utm import meridian_convergence_deg
 from satsfm.io.site import load_site
 from satsfm.io.wriva import WrivaIntrinsics, read_metadata
+from tests.conftest import undistorted
 
 from .test_bev import _ground_image
 
@@ -144,19 +145,21 @@ def test_the_texture_cue_makes_the_ground_mask_more_precise_on_campus_views(camp
     """Against the renderer's ground, in the coarse BEV the matcher uses (1 m cells out to 40 m), over the
     14 campus-walk views at their true pitch and roll: colour alone 0.929 / 0.996 (precision / recall),
     with the texture's anisotropy 0.976 / 0.998."""
+    from satsfm.synthetic.devices import camera_of_image
     from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene
-    from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
+    from satsfm.synthetic.render import INSTANCE_GROUND, Renderer
 
     record, conf = load_site_record(campus_walk)
     renderer = Renderer(make_scene(conf), GROUND_SUN)
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
     grid = BevGrid(30.0, 3.0, 40.0, 1.0)
     counts = {0.0: np.zeros(3), 1.0: np.zeros(3)}  # true, false, missed ground cells
     for stem, im in record["images"].items():
-        image = cv2.imread(str(campus_walk / "ground" / f"{stem}.jpg"))
+        camera = camera_of_image(record, stem)
+        image = undistorted(cv2.imread(str(campus_walk / "ground" / f"{stem}.jpg")), camera)
         cam_from_grid = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
-        truth = renderer.render(camera, cam_from_grid, np.array(im["center_grid_m"])).instance == INSTANCE_GROUND
-        args = (camera.camera_matrix, im["pitch_deg"], im["roll_deg"], conf.camera_height_m, grid)
+        rendered = renderer.render(camera, cam_from_grid, np.array(im["center_grid_m"])).instance == INSTANCE_GROUND
+        truth = undistorted(rendered.astype(np.uint8), camera) > 0
+        args = (camera.camera_matrix, im["pitch_deg"], im["roll_deg"], im["center_grid_m"][2], grid)
         truth_bev, inside = ground_to_bev(truth.astype(np.float32), *args)
         truth_bev = inside & (truth_bev > 0.5)
         for weight, c in counts.items():
@@ -188,7 +191,9 @@ def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
     and the position with them; without the offsets the far ground lands metres off."""
     area, pitch_deg = plane[-1], -6.0
     path, east, north, _, _ = _photo(plane, tmp_path, -5.0, 6.0, 127.0, pitch_deg)
-    query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480), None, (pitch_deg + 0.4, 0.0))
+    query = Query(
+        "g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480), "calibration", (pitch_deg + 0.4, 0.0)
+    )
     errors, pitches = {}, {}
     for label, offsets in (("refined", {}), ("fixed", {"gravity_pitch_offsets_deg": (0.0,),
                                                          "refine_pitch_offsets_deg": (0.0,)})):  # fmt: skip
@@ -201,10 +206,12 @@ def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
     assert errors["refined"] < 1.0 and errors["refined"] < errors["fixed"]
 
 
-def test_the_ground_map_localizes_views_that_see_little_ground(campus_walk):
+def test_the_ground_map_localizes_views_that_see_little_ground(one_camera_walk):
     """Views of a facade close by see a strip of ground that fits along many buildings; matched after the
-    others with their free space against the ground map those taught, they are found."""
-    site = load_site(campus_walk)
+    others with their free space against the ground map those taught, they are found. (On the walk of the
+    default three devices, without SfM, the views that teach are themselves mostly wrong: 2 of 8 waiting
+    views found either way.)"""
+    site = load_site(one_camera_walk)
     area = search_area(site, CrossviewConfig())
     queries, truth = [], {}
     for path in site.image_paths:

@@ -152,10 +152,10 @@ def test_bad_input(sim_site, tmp_path, capsys):
     shutil.copy(root / "maxar" / "r.tif", bare / "maxar" / "r.tif")
     with pytest.raises(SatsfmError, match="needs reference metadata"):
         run(bare, tmp_path / "o", CrossviewConfig(backend="simulated"))
-    # reference cameras far outside the raster
-    meta = json.loads((root / "reference" / "img000.json").read_text())
-    meta["extrinsics"]["lat"] += 1.0
-    (bare / "reference").mkdir()
-    (bare / "reference" / "a.json").write_text(json.dumps(meta))
-    with pytest.raises(SatsfmError, match="do not cover any of its 1 reference cameras"):
+    # a raster that holds no valid pixel (transparent everywhere): refused from the raster alone
+    (bare / "maxar" / "r.tif").unlink()
+    write_geotiff(bare / "maxar" / "empty.tif", np.zeros((4, 60, 60), np.uint8), crs="EPSG:32618",
+                  origin_xy=(336000.0, 4336000.0), pixel_size=0.5,
+                  colorinterp=("red", "green", "blue", "alpha"))  # fmt: skip
+    with pytest.raises(SatsfmError, match="holds no valid pixel"):
         run(bare, tmp_path / "o", CrossviewConfig(backend="simulated"))

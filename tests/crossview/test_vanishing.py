@@ -15,8 +15,9 @@ def test_the_vertical_vanishing_point_gives_the_pitch_and_roll_of_campus_views(c
     for path in site.image_paths:
         meta = read_metadata(site.reference_paths[path.stem])
         _, pitch, roll = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
-        found = estimate_vertical(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), meta.intrinsics.camera_matrix,
-                                  np.random.default_rng(0))  # fmt: skip
+        k = meta.intrinsics  # the segments are straight in the undistorted image
+        gray = cv2.undistort(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), k.camera_matrix, k.opencv_distortion())
+        found = estimate_vertical(gray, k.camera_matrix, np.random.default_rng(0))
         if found is not None:
             pitch_est, roll_est = pitch_roll_from_up(found)
             pitch_errors.append(abs(pitch_est - pitch))

@@ -2,16 +2,21 @@
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from satsfm import sfm
+from satsfm.camera.prior import read_image_cameras
+from satsfm.io.site import load_site
 from satsfm.sfm import colmap
 from satsfm.sfm.pairs import PosePrior, write_pairs
+from satsfm.sfm.pipeline import camera_groups
 from satsfm.sfm.retrieval import Vlad, query_expansion, top_k_similar
 from satsfm.synthetic.config import SynthConfig
+from satsfm.synthetic.devices import draw_devices
 from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene, sample_cameras, synthesize_site
-from satsfm.synthetic.render import PinholeCamera, Renderer
+from satsfm.synthetic.render import Renderer
 
 from .conftest import centre_errors
 
@@ -94,16 +99,20 @@ def _shared_points(conf: SynthConfig, step_px: int = 16, max_depth_m: float = 30
     camera sees too (in its image and not occluded), per ordered pair."""
     scene = make_scene(conf)
     renderer = Renderer(scene, GROUND_SUN)
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
+    devices = draw_devices(conf)
     cams = sample_cameras(conf, scene.layout)
-    u, v = np.meshgrid(np.arange(step_px / 2, conf.width, step_px), np.arange(step_px / 2, conf.height, step_px))
-    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1).reshape(-1, 3)
     depths, points = [], []
     for cam in cams:
+        camera = devices[cam.device].camera
+        x, y = (ray[step_px // 2 :: step_px, step_px // 2 :: step_px].ravel() for ray in camera.pixel_rays())
+        v, u = (
+            i.ravel() for i in np.mgrid[step_px // 2 : camera.height : step_px, step_px // 2 : camera.width : step_px]
+        )
+        rays = np.stack([x, y, np.ones_like(x)], -1)
         view = renderer.render(camera, cam.cam_from_grid, cam.center)
         depths.append(view.depth)
-        z = view.depth[v.astype(int), u.astype(int)].ravel()
-        keep = (z <= max_depth_m) & (view.instance[v.astype(int), u.astype(int)].ravel() >= 1)
+        z = view.depth[v, u]
+        keep = (z <= max_depth_m) & (view.instance[v, u] >= 1)
         points.append(cam.center + (rays[keep] * z[keep, None]) @ cam.cam_from_grid)
     shared = {}
     for a, cam_a in enumerate(cams):
@@ -113,9 +122,12 @@ def _shared_points(conf: SynthConfig, step_px: int = 16, max_depth_m: float = 30
             local = (points[a] - cam_b.center) @ cam_b.cam_from_grid.T
             z = local[:, 2]
             front = z > 0.5
-            col = camera.fx * local[front, 0] / z[front] + camera.cx
-            row = camera.fy * local[front, 1] / z[front] + camera.cy
-            inside = (col >= 0) & (col <= conf.width - 1) & (row >= 0) & (row <= conf.height - 1)
+            camera = devices[cam_b.device].camera
+            if not front.any():
+                continue
+            px = cv2.projectPoints(local[front], np.zeros(3), np.zeros(3), camera.camera_matrix, camera.distortion)[0]
+            col, row = px[:, 0, 0], px[:, 0, 1]
+            inside = (col >= 0) & (col <= camera.width - 1) & (row >= 0) & (row <= camera.height - 1)
             seen = depths[b][row[inside].round().astype(int), col[inside].round().astype(int)]
             visible = np.abs(seen - z[front][inside]) <= 0.02 * seen + 0.2
             shared[(f"{cam_a.stem}.jpg", f"{cam_b.stem}.jpg")] = int(visible.sum())
@@ -128,7 +140,7 @@ def test_retrieval_recall_on_a_large_site(tmp_path):
     sfm_conf = sfm.SfmConfig()
     names = sorted(p.name for p in (site / "ground").iterdir())
     db = tmp_path / "database.db"
-    colmap.extract_features(db, site / "ground", [(None, names)], sfm_conf)
+    colmap.extract_features(db, site / "ground", camera_groups(read_image_cameras(load_site(site))[0]), sfm_conf)
     descriptors = colmap.read_descriptors(db)
     vlad = Vlad(sfm_conf.vlad_clusters)
     vlad.fit([descriptors[n] for n in names], np.random.default_rng(0))

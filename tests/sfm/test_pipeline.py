@@ -23,11 +23,12 @@ from .conftest import centre_errors
 
 
 def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
-    """Every image registers; a weak view (67 inliers between two neighbours) may split the walk in two."""
+    """The walk of three devices registers but for its last views (grass, a road and a corner far off: 3 of
+    14 register nowhere), with each device's camera self-calibrated from its EXIF prior."""
     result, out = walk_run
     record, _ = load_site_record(campus_walk)
-    assert not result.unregistered and 1 <= len(result.submodels) <= 2
-    assert sum(len(s.images) for s in result.submodels) == 14
+    assert len(result.unregistered) <= 3 and 1 <= len(result.submodels) <= 2
+    assert len({n for s in result.submodels for n in s.names}) == 14 - len(result.unregistered)
     assert len(result.submodels[0].images) >= 10
     for sub in result.submodels:
         errors, up_error_deg, _ = centre_errors(sub, record)
@@ -35,7 +36,7 @@ def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
               f"max {errors.max():.3f} m, up {up_error_deg:.2f} deg")  # fmt: skip
         assert np.median(errors) <= 0.10
         if len(sub.images) >= 5:
-            assert up_error_deg <= 2.0
+            assert up_error_deg <= 2.0  # a straight walk, its devices held 0.5 m apart in height: about 1 deg
         # levelled yaws turn like the true headings (up to one unknown rotation)
         truth = np.array([record["images"][im.name[:-4]]["heading_grid_deg"] for im in sub.images])
         offset = (np.array([im.yaw_deg for im in sub.images]) - truth + 180.0) % 360.0 - 180.0
@@ -48,13 +49,14 @@ def test_a_walk_becomes_metric_submodels(campus_walk, walk_run):
             roll_error = [im.roll_deg - record["images"][im.name[:-4]]["roll_deg"] for im in sub.images]
             print(f"  pitch error median {np.median(np.abs(pitch_error)):.2f} deg, "
                   f"roll {np.median(np.abs(roll_error)):.2f} deg")  # fmt: skip
-            assert np.median(np.abs(pitch_error)) <= 0.5 and np.median(np.abs(roll_error)) <= 0.5
-    # a split walk's pieces are linked by the verified pairs across the weak view; one piece has no link
+            assert np.median(np.abs(pitch_error)) <= 1.5 and np.median(np.abs(roll_error)) <= 1.5
+    # a split walk's pieces are linked by an image both hold or verified pairs across; one piece has no link
     links = result.summary["submodel_links"]
     if len(result.submodels) == 1:
         assert links == []
     else:
-        assert [link["submodels"] for link in links] == [[0, 1]] and links[0]["verified_pairs"] >= 1
+        assert [link["submodels"] for link in links] == [[0, 1]]
+        assert links[0]["verified_pairs"] + links[0]["shared_images"] >= 1
     gravity = gravity_pitch_roll_deg(result.submodels)
     assert set(gravity) == {im.name[:-4] for sub in result.submodels for im in sub.images}
     for name in ("cameras.bin", "images.bin", "points3D.bin", "submodel.json"):
@@ -119,9 +121,9 @@ def test_a_fresh_run_gives_the_same_models(campus_walk, walk_run, tmp_path):
 
 def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_walk, walk_run, tmp_path):
     """``matches_from`` copies the first pass's features, pairs and matches. With priors as the truth
-    says the walk keeps its models: of its 30 verified pairs one is cut, a homography-verified pair whose
-    relative yaw came out 57 deg off (the truth: 0), and the first view's prior is overruled (its
-    neighbours' relative yaws disagree). A view that the priors put 60 m off is voted back."""
+    says the walk keeps its models: at most one pair is cut, and the priors the neighbours overrule (their
+    relative yaws, from the pairs as the uncalibrated EXIF cameras verified them, disagree by 12-24 deg on
+    four views) stay within a few metres of the truth. A view that the priors put 60 m off is voted back."""
     result, out = walk_run
     record, _ = load_site_record(campus_walk)
     priors = {stem: PosePrior(*im["center_grid_m"][:2], im["heading_grid_deg"])
@@ -132,7 +134,9 @@ def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_wal
     assert steps == json.loads((out / "sfm" / "steps.json").read_text()) | {"prune": steps["prune"]}
     assert (tmp_path / "true" / "sfm" / "pairs.txt").read_text() == (out / "sfm" / "pairs.txt").read_text()
     assert again.summary["counts"]["pruned_pairs"] <= 1
-    assert again.summary["counts"]["overruled_priors"] <= 1
+    voted = json.loads((tmp_path / "true" / "sfm" / "pruned_pairs.json").read_text())["overruled_priors"]
+    for stem, p in voted.items():
+        assert np.hypot(p["east_m"] - priors[stem].east_m, p["north_m"] - priors[stem].north_m) < 5.0
     assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
 
     far = sorted(priors)[7]
@@ -156,17 +160,21 @@ def test_pruned_models_that_register_fewer_images_give_way_to_the_unpruned(walk_
     kept = sorted(d for d in sfm_dir.iterdir() if d.is_dir())
     assert [read_submodel(d).names for d in kept] == [s.names for s in result.submodels]
     record = json.loads((sfm_dir / "pruned_pairs.json").read_text())["kept_unpruned_models"]
-    assert (record["registered_unpruned"], record["registered_pruned"]) == (14, len(result.submodels[0].images) - 1)
+    registered = result.summary["num_registered"]
+    assert (record["registered_unpruned"], record["registered_pruned"]) == (
+        registered,
+        len(result.submodels[0].images) - 1,
+    )
 
 
-def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, tmp_path):
+def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, walk_run, tmp_path):
     site = tmp_path / "site"
     shutil.copytree(campus_walk, site)
     (site / "ground" / "broken.jpg").write_bytes(b"not a jpeg")
     result = sfm.run(site, tmp_path / "out", sfm.SfmConfig(num_neighbors=8))
     assert result.unreadable == ("broken.jpg",)
     assert result.summary["unreadable"] == ["broken.jpg"]
-    assert sum(len(s.images) for s in result.submodels) == 14
+    assert len({n for s in result.submodels for n in s.names}) == walk_run[0].summary["num_registered"]
 
 
 def test_identical_images_give_a_flagged_empty_result(campus_walk, tmp_path):
@@ -192,20 +200,33 @@ def test_bad_input_gives_one_line_errors(tmp_path, capsys):
     assert main(["sfm", str(tmp_path / "junk"), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"satsfm: error: site {tmp_path / 'junk'}: none of its 1 images can be read"]
-    with pytest.raises(SatsfmError, match="intrinsics must be one of"):
-        sfm.run(tmp_path / "junk", tmp_path / "out", sfm.SfmConfig(intrinsics="exif"))
     with pytest.raises(SatsfmError, match=r"abs_pose_min_inlier_ratio must be in \[0, 1\], got 1.5"):
         sfm.run(tmp_path / "junk", tmp_path / "out", sfm.SfmConfig(abs_pose_min_inlier_ratio=1.5))
 
 
-def test_images_without_intrinsics_get_an_estimated_camera(campus_walk, tmp_path):
-    site = tmp_path / "no-ref"
-    shutil.copytree(campus_walk / "ground", site / "ground")
+def test_images_without_exif_get_self_calibrated_cameras(campus_walk, walk_run, tmp_path):
+    """With no EXIF at all (and one image at another size), every image size is one camera that starts
+    from a guess (1.2 x the longest side, COLMAP told it is one) and is calibrated on the model."""
+    from PIL import Image
+
+    record, _ = load_site_record(campus_walk)
+    site = tmp_path / "no-exif"
+    (site / "ground").mkdir(parents=True)
+    for path in sorted((campus_walk / "ground").iterdir()):
+        with Image.open(path) as im:
+            im.save(site / "ground" / path.name, quality=95)  # pixels only
     big = cv2.imread(str(next((site / "ground").iterdir())))
     cv2.imwrite(str(site / "ground" / "other-size.jpg"), cv2.resize(big, (320, 240)))
     result = sfm.run(site, tmp_path / "out", sfm.SfmConfig(num_neighbors=8))
-    import pycolmap
-
-    cameras = pycolmap.Reconstruction(result.submodels[0].path).cameras
-    assert all(c.model.name == "SIMPLE_RADIAL" for c in cameras.values())
-    assert sum(len(s.images) for s in result.submodels) >= 13
+    with pycolmap.Database.open(tmp_path / "out" / "sfm" / "database.db") as db:
+        cameras = db.read_all_cameras()
+    assert len(cameras) == len({(d["width"], d["height"]) for d in record["devices"]}) + 1
+    assert not any(c.has_prior_focal_length for c in cameras)
+    registered = sum(len(s.images) for s in result.submodels)
+    truth = {(d["width"], d["height"]): d["fx"] for d in record["devices"]}
+    rec = pycolmap.Reconstruction(result.submodels[0].path)
+    focal_errors = {(c.width, c.height): c.params[0] / truth[c.width, c.height] - 1 for c in rec.cameras.values()
+                    if (c.width, c.height) in truth}  # fmt: skip
+    print(f"{registered} of 15 registered without EXIF; focal errors {focal_errors}")
+    assert all(c.model.name == "SIMPLE_RADIAL" for c in rec.cameras.values())
+    assert registered >= walk_run[0].summary["num_registered"] - 2

@@ -19,10 +19,64 @@ def test_site_layout_and_records(campus_site):
     assert sorted(record["images"]) == list(site.stems)
     assert record["doppelganger_groups"] == [[0, 1], [2, 3]]
     meta = read_metadata(site.reference_paths[site.stems[0]])
-    assert meta.intrinsics.width == 640 and meta.intrinsics.cx == 319.5
+    device = record["devices"][record["images"][site.stems[0]]["device"]]
+    assert (meta.intrinsics.width, meta.intrinsics.cx, meta.intrinsics.k1) == (device["width"], device["cx"],
+                                                                               device["k1"])  # fmt: skip
     assert meta.extra["calibration"] == "synthetic" and meta.fname == site.image_paths[0].name
     raster = GeoRaster(site.raster_paths[0])
     assert (raster.width, raster.height) == (240, 240) and raster.gsd_m == pytest.approx((0.5, 0.5), rel=1e-3)
+
+
+def test_the_default_collection_has_several_devices_with_exif(campus_site):
+    """Three devices (landscape, portrait, wide), each its own field of view, distortion and principal
+    point, and EXIF in every JPEG from which the camera reader gets each device's focal length."""
+    from PIL import Image
+
+    from satsfm.camera.exif import exif_camera, focal_px_from_exif, hfov_deg
+
+    record, conf = load_site_record(campus_site)
+    devices = record["devices"]
+    assert conf.cameras == len(devices) == 3
+    assert devices[0]["width"] > devices[0]["height"] and devices[1]["width"] < devices[1]["height"]
+    assert devices[2]["width"] / devices[2]["height"] == pytest.approx(16 / 9, rel=0.01)
+    for d in devices:
+        long_side = max(d["width"], d["height"])
+        assert 50.0 <= hfov_deg(d["fx"], long_side) <= 85.0 and abs(d["k1"]) <= 0.1
+        assert abs(d["cx"] - (d["width"] - 1) / 2) <= 0.03 * d["width"]
+    heights = [im["center_grid_m"][2] for im in record["images"].values()]
+    assert min(heights) >= 1.25 and max(heights) <= 1.95
+    for path in sorted((campus_site / "ground").iterdir()):
+        image = record["images"][path.stem]
+        d = devices[image["device"]]
+        with Image.open(path) as im:
+            exif = exif_camera(im)
+            assert im.size == (d["width"], d["height"])
+        assert (exif.make, exif.model, exif.orientation) == (d["make"], d["model"], 1)
+        assert exif.datetime_original.startswith("2025:03:14 ")
+        focal_px, source, _ = focal_px_from_exif(exif, d["width"], d["height"])
+        assert source == "exif-35mm" and focal_px == pytest.approx(d["fx"], rel=0.025)  # f35 is a whole mm
+
+
+def test_exif_can_be_stripped_from_a_fraction_of_the_images(tmp_path):
+    from PIL import Image
+
+    conf = SynthConfig(n_images=20, half_extent_m=60.0, cameras=1, width=64, height=48, exif_strip_fraction=0.3)
+    site = synthesize_site(conf, tmp_path / "site")
+    record, _ = load_site_record(site)
+    stripped = [stem for stem, im in record["images"].items() if not im["exif"]]
+    assert 2 <= len(stripped) <= 10
+    for stem, im in record["images"].items():
+        with Image.open(site / "ground" / f"{stem}.jpg") as jpeg:
+            assert bool(jpeg.getexif()) == im["exif"]
+
+
+def test_held_out_seeds_are_refused_but_for_the_held_out_benchmark(tmp_path):
+    from satsfm.synthetic.config import HELDOUT_SEEDS
+
+    conf = SynthConfig(n_images=2, half_extent_m=60.0, cameras=1, width=64, height=48, seed=HELDOUT_SEEDS[0])
+    with pytest.raises(SatsfmError, match="is a held-out seed"):
+        synthesize_site(conf, tmp_path / "site")
+    assert synthesize_site(conf, tmp_path / "site", heldout=True).is_dir()
 
 
 def test_camera_lat_lon_lands_on_its_ortho_pixel(campus_site):
@@ -62,7 +116,7 @@ def test_degraded_steps_are_nested(tmp_path):
     kinds = {}
     for step in (2, 4):
         conf = SynthConfig(
-            scenario="degraded", degraded_step=step, n_images=20, half_extent_m=60.0, width=64, height=48
+            scenario="degraded", degraded_step=step, n_images=20, half_extent_m=60.0, cameras=1, width=64, height=48
         )
         record, _ = load_site_record(synthesize_site(conf, tmp_path / f"s{step}"))
         kinds[step] = {s: im["degradation"] for s, im in record["images"].items()}
@@ -80,6 +134,9 @@ def test_degraded_steps_are_nested(tmp_path):
         ({"n_images": 1}, "at least 2 images"),
         ({"hfov_deg": 200.0}, "hfov 200.0 deg"),
         ({"gsd_m": -1.0}, "ortho GSD"),
+        ({"cameras": 0}, "cameras must be 1..8"),
+        ({"exif_strip_fraction": 1.5}, "EXIF strip fraction"),
+        ({"camera_height_m": 0.2}, "camera heights"),
         ({"scenario": "two-zones", "half_extent_m": 60.0}, "needs a half extent of at least 134 m"),
     ],
 )
@@ -98,6 +155,7 @@ def test_output_folder_checks(tmp_path, campus_site):
         synthesize_site(SynthConfig(n_images=2, half_extent_m=60.0), blocker)
     with pytest.raises(SatsfmError, match="cannot write to output folder"):
         synthesize_site(SynthConfig(n_images=2, half_extent_m=60.0), blocker / "site")
-    out = synthesize_site(SynthConfig(n_images=2, half_extent_m=60.0, width=64, height=48), tmp_path / "o")
-    synthesize_site(SynthConfig(n_images=3, half_extent_m=60.0, width=64, height=48), out, overwrite=True)
+    small = {"half_extent_m": 60.0, "cameras": 1, "width": 64, "height": 48}
+    out = synthesize_site(SynthConfig(n_images=2, **small), tmp_path / "o")
+    synthesize_site(SynthConfig(n_images=3, **small), out, overwrite=True)
     assert len(list((out / "ground").iterdir())) == 3 and len(list((out / "reference").iterdir())) == 3

@@ -13,8 +13,10 @@ from satsfm.geo.raster import GeoRaster
 from satsfm.io.wriva import read_metadata
 from satsfm.sfm.colmap import CameraSpec
 from satsfm.synthetic.config import SynthConfig
+from satsfm.synthetic.devices import camera_of_image
 from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene, synthesize_site
-from satsfm.synthetic.render import INSTANCE_GROUND, PinholeCamera, Renderer
+from satsfm.synthetic.render import INSTANCE_GROUND, Camera, Renderer
+from tests.conftest import undistorted
 
 SIFT = cv2.SIFT_create()
 
@@ -47,7 +49,6 @@ def test_bev_of_ground_image_matches_ortho_at_the_true_pose(campus_site):
     """Masked NCC of a ground image's BEV against the ortho: true pose vs 5 m and 45 deg off."""
     record, conf = load_site_record(campus_site)
     renderer = Renderer(make_scene(conf), GROUND_SUN)
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
     ortho = cv2.cvtColor(GeoRaster(next((campus_site / "maxar").iterdir())).read_rgb(), cv2.COLOR_RGB2GRAY)
     he, gsd = conf.half_extent_m, conf.gsd_m
     px_from_xy = np.array([[1 / gsd, 0, he / gsd - 0.5], [0, -1 / gsd, he / gsd - 0.5]])
@@ -57,8 +58,11 @@ def test_bev_of_ground_image_matches_ortho_at_the_true_pose(campus_site):
     for stem, im in record["images"].items():
         c = np.array(im["center_grid_m"])
         R = cam_from_enu_from_heading_pitch_roll(im["heading_grid_deg"], im["pitch_deg"], im["roll_deg"])
-        ground_mask = (renderer.render(camera, R, c).instance == INSTANCE_GROUND).astype(np.float32)
-        image = _gray(campus_site / "ground" / f"{stem}.jpg").astype(np.float32)
+        camera = camera_of_image(record, stem)
+        ground_mask = undistorted(
+            (renderer.render(camera, R, c).instance == INSTANCE_GROUND).astype(np.float32), camera
+        )
+        image = undistorted(_gray(campus_site / "ground" / f"{stem}.jpg").astype(np.float32), camera)
         args = (camera.camera_matrix, im["pitch_deg"], im["roll_deg"], c[2], grid)
         bev, valid = ground_to_bev(image, *args)
         mask = valid & (ground_to_bev(ground_mask, *args)[0] > 0.99)
@@ -80,7 +84,7 @@ def test_doppelganger_facades_match_like_the_same_facade():
     conf = SynthConfig(scenario="campus", half_extent_m=60.0)
     scene = make_scene(conf)
     renderer = Renderer(scene, GROUND_SUN)
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
+    camera = Camera.from_hfov(conf.width, conf.height, conf.hfov_deg)
     north, south = scene.layout.buildings[0], scene.layout.buildings[1]  # copies, turned by 180 deg
     assert (north.style, north.half_w, north.height) == (south.style, south.half_w, south.height)
 

@@ -3,7 +3,7 @@ import pytest
 
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.synthetic.generate import GROUND_SUN
-from satsfm.synthetic.render import INSTANCE_GROUND, INSTANCE_SKY, PinholeCamera, Renderer, instance_id
+from satsfm.synthetic.render import INSTANCE_GROUND, INSTANCE_SKY, Camera, Renderer, instance_id
 from satsfm.synthetic.scene import Building, Layout, Scene, road_grid
 
 
@@ -14,7 +14,7 @@ def renderer():
     return Renderer(Scene(layout, seed=0, sun=GROUND_SUN), GROUND_SUN)
 
 
-CAM = PinholeCamera.from_hfov(160, 120, 70.0)
+CAM = Camera.from_hfov(160, 120, 70.0)
 
 
 def test_intrinsics_convention():

@@ -31,7 +31,7 @@ from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
 from satsfm.geo.similarity import Similarity, robust_sim3d
 from satsfm.io.jsonfile import write_json
-from satsfm.io.submission import prediction_from_pose, write_prediction
+from satsfm.io.submission import labelled_status, prediction_from_pose, write_prediction
 from satsfm.sfm.submodel import Submodel, has_trusted_up, read_submodels
 
 log = logging.getLogger(__name__)
@@ -140,8 +140,9 @@ def _baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstr
 def _write_submission(pred_dir: Path, poses: dict[str, ImagePose], hyps: HypothesisSet) -> None:
     for stem, pose in sorted(poses.items()):
         lat, lon, _ = hyps.frame.lla_from_enu([pose.east_m, pose.north_m, 0.0])
+        status = labelled_status(pose.status, hyps.simulation)
         write_prediction(pred_dir, prediction_from_pose(stem, float(lat), float(lon), pose.cam_from_enu,
-                                                        confidence=pose.confidence, status=pose.status))  # fmt: skip
+                                                        confidence=pose.confidence, status=status))  # fmt: skip
 
 
 def _geojson(poses: dict[str, ImagePose], hyps: HypothesisSet) -> dict:
@@ -213,7 +214,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     write_json(out_dir / "consensus" / "summary.json", {"submodels": consensus_records})
     splits = [p for p in part_records if "." in p["part"]]
     settings = {"outlier_threshold_m": conf.outlier_threshold_m, "min_outliers_to_split": conf.min_outliers_to_split}
-    write_json(out_dir / "aligned" / "alignment.json", {"config": settings, "parts": part_records, "splits": splits})
+    write_json(out_dir / "aligned" / "alignment.json", {"simulation": hyps.simulation, "config": settings,
+                                                        "parts": part_records, "splits": splits})  # fmt: skip
     _write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", _geojson(poses, hyps))
     merged = merge_parts(placed)

@@ -23,18 +23,21 @@ from satsfm.crossview.tiling import Cell
 from satsfm.errors import SatsfmError
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
-from satsfm.io.wriva import WrivaIntrinsics, WrivaMetadata
+from satsfm.io.wriva import WrivaIntrinsics
 
 
 @dataclass(frozen=True)
 class Query:
-    """One ground image to localise."""
+    """One ground image to localise: what inference knows of it (never its ground truth)."""
 
     stem: str
     image_path: Path
     intrinsics: WrivaIntrinsics | None
-    reference: WrivaMetadata | None = None
-    """Ground truth; only the simulated backend may read it."""
+    """Its camera (OpenCV pixels and distortion), None when unknown (a backend then searches the field of
+    view)."""
+    intrinsics_source: str = "none"
+    """Where the camera came from: ``calibration``, ``sfm`` (SfM's refined camera), an EXIF prior
+    (``satsfm.camera.prior``: ``exif-35mm``, ...), or ``none``."""
     gravity_pitch_roll_deg: tuple[float, float] | None = None
     """Pitch and roll from an SfM submodel's gravity, when one exists."""
     ground_rows_px: np.ndarray | None = None

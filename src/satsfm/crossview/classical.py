@@ -319,6 +319,7 @@ class _Peak:
     heading_deg: float
     pitch_deg: float
     raster_index: int
+    candidate: int = 0  # which of the view's camera candidates (``_Prepared.candidates``) gave it
 
 
 @dataclass
@@ -384,7 +385,8 @@ class ClassicalBackend:
     def __init__(self, *, top_k: int = 5, seed: int = 0, camera_height_m: float = 1.6, near_m: float = 3.0,
                  far_m: float = 40.0, half_width_m: float = 30.0, coarse_resolution_m: float = 1.0,
                  heading_step_deg: float = 5.0, pitch_candidates_deg: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0),
-                 default_hfov_deg: float = 60.0, min_peak_separation_m: float = 10.0,
+                 fov_search_hfov_deg: tuple[float, ...] = (45.0, 55.0, 65.0, 75.0, 85.0),
+                 min_peak_separation_m: float = 10.0,
                  fine_radius_m: float = 4.0, feature: str = "exg",
                  gravity_pitch_offsets_deg: tuple[float, ...] = (-0.5, 0.0, 0.5),
                  vanishing_pitch_offsets_deg: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0),
@@ -428,7 +430,7 @@ class ClassicalBackend:
         self.top_k, self.seed, self.camera_height_m = top_k, seed, camera_height_m
         self.near_m, self.far_m, self.half_width_m = near_m, far_m, half_width_m
         self.coarse_resolution_m, self.heading_step_deg = coarse_resolution_m, heading_step_deg
-        self.pitch_candidates_deg, self.default_hfov_deg = tuple(pitch_candidates_deg), default_hfov_deg
+        self.pitch_candidates_deg, self.fov_search_hfov_deg = tuple(pitch_candidates_deg), tuple(fov_search_hfov_deg)
         self.min_peak_separation_m, self.fine_radius_m = min_peak_separation_m, fine_radius_m
         self.vanishing_point = vanishing_point
         self.ground_map, self.ground_map_below_m2 = ground_map, ground_map_below_m2
@@ -538,13 +540,26 @@ class ClassicalBackend:
                     np.copyto(best, ncc, where=better)
         return best, headings[which % len(headings)], which // len(headings)
 
-    def _coarse_peaks(self, area: SearchArea, view: _View, pitches: list[float], gravity_index: int | None,
-                      ground: _Ground | None) -> list[_Peak]:  # fmt: skip
-        """Each cell's best placement at the coarse resolution, best first, one per distinct place; with
-        ``ground``, the view's free space matched against that ground map too. ``pitches[gravity_index]``
-        (when not None) is SfM's pitch, tried at every heading step, the others at every
-        ``gravity_offset_heading_stride``-th."""
+    def _coarse_peaks(self, area: SearchArea, prepared: _Prepared, ground: _Ground | None) -> list[_Peak]:
+        """Each cell's best placement at the coarse resolution over every camera candidate, best first, one
+        per distinct place; with ``ground``, the view's free space matched against that ground map too."""
+        peaks = [p for c, candidate in enumerate(prepared.candidates)
+                 for p in self._cell_peaks(area, candidate, c, ground)]  # fmt: skip
+        peaks.sort(key=lambda p: -p.score)
+        distinct: list[_Peak] = []
+        for p in peaks:
+            if all(
+                np.hypot(p.east_m - q.east_m, p.north_m - q.north_m) >= self.min_peak_separation_m for q in distinct
+            ):
+                distinct.append(p)
+        return distinct
+
+    def _cell_peaks(self, area: SearchArea, candidate: _Candidate, index: int, ground: _Ground | None) -> list[_Peak]:
+        """Each cell's best placement of one camera candidate at the coarse resolution.
+        ``pitches[gravity_index]`` (when not None) is SfM's pitch, tried at every heading step, the others at
+        every ``gravity_offset_heading_stride``-th."""
         res = self.coarse_resolution_m
+        view, pitches, gravity_index = candidate.view, candidate.pitches, candidate.gravity_index
         headings = np.arange(0.0, 360.0, self.heading_step_deg)
         bevs = self._bevs(view, pitches, res, free_space=ground is not None)
         strides = [1 if gravity_index in (None, b) else self.gravity_offset_heading_stride for b in range(len(pitches))]
@@ -567,17 +582,9 @@ class ClassicalBackend:
                 r, c = r0 + i, c0 + j
                 east, north = sat.enu_from_px @ [c, r, 1.0]
                 heading = float(best_h[r, c]) + sat.up_azimuth_deg
-                peaks.append(
-                    _Peak(float(best[r, c]), float(east), float(north), heading, pitches[int(best_b[r, c])], k)
-                )
-        peaks.sort(key=lambda p: -p.score)
-        distinct: list[_Peak] = []
-        for p in peaks:
-            if all(
-                np.hypot(p.east_m - q.east_m, p.north_m - q.north_m) >= self.min_peak_separation_m for q in distinct
-            ):
-                distinct.append(p)
-        return distinct
+                pitch = pitches[int(best_b[r, c])]
+                peaks.append(_Peak(float(best[r, c]), float(east), float(north), heading, pitch, k, index))
+        return peaks
 
     def _refine(self, area: SearchArea, view: _View, peak: _Peak, ground: _Ground | None) -> _Peak:
         """Full resolution around a coarse peak, one variable at a time: heading +-step by 1 deg at the
@@ -620,7 +627,7 @@ class ClassicalBackend:
         ri, ci = _subpixel(best, int(i), int(j))
         east, north = sat.enu_from_px @ [ci + off_c, ri + off_r, 1.0]
         return _Peak(float(best[i, j]), float(east), float(north), heading + sat.up_azimuth_deg, pitch,
-                     peak.raster_index)  # fmt: skip
+                     peak.raster_index, peak.candidate)  # fmt: skip
 
     def _vertical(self, image_bgr: np.ndarray, K: np.ndarray) -> tuple[float, float] | None:
         """Pitch and roll from the vertical vanishing point, when it is found and the camera it gives is
@@ -635,60 +642,76 @@ class ClassicalBackend:
         return pitch, roll
 
     def _prepare(self, query: Query) -> _Prepared | None:
-        """The image as the matcher sees it; None when it cannot be read."""
-        image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR)
+        """The image as the matcher sees it, undistorted, with each camera to try: its own, or one per
+        ``fov_search_hfov_deg`` when it is unknown; None when the image cannot be read."""
+        image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
         if image is None:
             return None
         notes = []
         height, width = image.shape[:2]
         k = query.intrinsics
         if k is None:
-            f = width / 2 / np.tan(np.radians(self.default_hfov_deg) / 2)
-            K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
-            notes.append(f"no intrinsics: assumed hfov {self.default_hfov_deg:g} deg")
+            hfovs = self.fov_search_hfov_deg
+            cameras = [(self._pinhole(width, height, hfov), f"hfov {hfov:g} deg") for hfov in hfovs]
+            notes.append(f"no intrinsics: field of view searched over {', '.join(f'{h:g}' for h in hfovs)} deg")
         else:
-            K = k.camera_matrix
             if k.width and k.height and (k.width, k.height) != (width, height):
-                K = np.diag([width / k.width, height / k.height, 1.0]) @ K
-        gravity_index = None
-        if query.gravity_pitch_roll_deg is not None:
-            pitch, roll = query.gravity_pitch_roll_deg
-            pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
-            if 0.0 in self.gravity_pitch_offsets_deg:
-                gravity_index = self.gravity_pitch_offsets_deg.index(0.0)
-        elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
-            pitch, roll = vertical
-            pitches = [pitch + o for o in self.vanishing_pitch_offsets_deg]
-            notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
-        else:
-            pitches, roll = list(self.pitch_candidates_deg), 0.0
-            why = "no SfM gravity, no vertical vanishing point" if self.vanishing_point else "no SfM gravity"
-            notes.append(f"pitch searched ({why})")
+                k = k.scaled_to(width, height)
+            if k.has_distortion:
+                image = cv2.undistort(image, k.camera_matrix, k.opencv_distortion())
+            cameras = [(k.camera_matrix, "")]
         ground_rows = query.ground_rows_px
         if ground_rows is not None and len(ground_rows) != width:
             ground_rows = None
             notes.append("SfM ground rows of another image width: ignored")
         feature = self._feature(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-        view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
-        return _Prepared(query.stem, view, pitches, notes, gravity_index)
+        candidates = []
+        for K, label in cameras:
+            gravity_index = None
+            if query.gravity_pitch_roll_deg is not None:
+                pitch, roll = query.gravity_pitch_roll_deg
+                pitches = [pitch + o for o in self.gravity_pitch_offsets_deg]
+                if 0.0 in self.gravity_pitch_offsets_deg:
+                    gravity_index = self.gravity_pitch_offsets_deg.index(0.0)
+                how = "SfM gravity"
+            elif self.vanishing_point and (vertical := self._vertical(image, K)) is not None:
+                pitch, roll = vertical
+                pitches = [pitch + o for o in self.vanishing_pitch_offsets_deg]
+                how = f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point"
+            else:
+                pitches, roll = list(self.pitch_candidates_deg), 0.0
+                why = "no SfM gravity, no vertical vanishing point" if self.vanishing_point else "no SfM gravity"
+                how = f"pitch searched ({why})"
+            view = _View(image, feature, K, roll, self.camera_height_m, ground_rows, self.highpass_sigma_m)
+            candidates.append(_Candidate(view, pitches, gravity_index, "; ".join(filter(None, (label, how)))))
+        return _Prepared(query.stem, candidates, notes)
+
+    @staticmethod
+    def _pinhole(width: int, height: int, hfov_deg: float) -> np.ndarray:
+        """K of a centred pinhole camera with square pixels and this horizontal field of view."""
+        f = width / 2 / np.tan(np.radians(hfov_deg) / 2)
+        return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
 
     def _ground_m2(self, prepared: _Prepared) -> float:
-        """How much ground the view's coarse BEV holds at its middle pitch."""
+        """How much ground the view's coarse BEV holds at its middle pitch (of its middle camera candidate)."""
         res = self.coarse_resolution_m
-        _, mask = prepared.view.bev(prepared.pitches[len(prepared.pitches) // 2], self._grid(res))
+        candidate = prepared.candidates[len(prepared.candidates) // 2]
+        _, mask = candidate.view.bev(candidate.pitches[len(candidate.pitches) // 2], self._grid(res))
         return float(mask.sum()) * res * res
 
     def _match(self, prepared: _Prepared, area: SearchArea,
                ground: _Ground | None = None) -> tuple[ImageHypotheses, _Peak]:  # fmt: skip
         """The coarse sweep, the top-K cells refined (with ``ground``, the free space against that ground map
         too); the hypotheses and the top-1 peak."""
-        view, pitches = prepared.view, prepared.pitches
-        coarse = self._coarse_peaks(area, view, pitches, prepared.gravity_index, ground)[: self.top_k]
-        fine = sorted((self._refine(area, view, p, ground) for p in coarse), key=lambda p: -p.score)
+        coarse = self._coarse_peaks(area, prepared, ground)[: self.top_k]
+        fine = sorted((self._refine(area, prepared.candidates[p.candidate].view, p, ground) for p in coarse),
+                      key=lambda p: -p.score)  # fmt: skip
         hyps = tuple(area.hypothesis(p.east_m, p.north_m, p.heading_deg, p.score, NAME) for p in fine)
         runner_up = fine[1].score if len(fine) > 1 else 0.0
         confidence = float(np.clip((fine[0].score - runner_up) / max(fine[0].score, 1e-6), 0.0, 1.0))
-        status = "ok" if not prepared.notes else "; ".join(prepared.notes)
+        how = prepared.candidates[fine[0].candidate].description
+        notes = prepared.notes + ([how] if how != "SfM gravity" else [])
+        status = "ok" if not notes else "; ".join(notes)
         return ImageHypotheses(prepared.stem, hyps, fine[0].pitch_deg, status, confidence), fine[0]
 
     def _teach(self, ground_map: GroundMap, area: SearchArea, view: _View, top: _Peak) -> None:
@@ -727,7 +750,7 @@ class ClassicalBackend:
             else:
                 result, top = self._match(prepared, area)
                 if self.ground_map:
-                    self._teach(ground_map, area, prepared.view, top)
+                    self._teach(ground_map, area, prepared.candidates[top.candidate].view, top)
                 done(query.stem, result)
         ground = _Ground(ground_map) if ground_map.images >= self.ground_map_min_images else None
         for query, ground_m2 in waiting:
@@ -757,12 +780,20 @@ class _Ground:
 
 
 @dataclass
-class _Prepared:
-    stem: str
+class _Candidate:
+    """One camera to try a view with: its view (K), pitches, and which pitch is SfM's (None: none is)."""
+
     view: _View
     pitches: list[float]
+    gravity_index: int | None
+    description: str  # how its camera and pitch were had, for the status
+
+
+@dataclass
+class _Prepared:
+    stem: str
+    candidates: list[_Candidate]
     notes: list[str]
-    gravity_index: int | None = None  # which of the pitches is SfM's
 
 
 def _unreadable(stem: str, area: SearchArea) -> ImageHypotheses:

@@ -18,7 +18,7 @@ from satsfm.errors import SatsfmError
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.io.jsonfile import read_json_object, write_json
-from satsfm.io.submission import prediction_from_pose, write_prediction
+from satsfm.io.submission import labelled_status, prediction_from_pose, write_prediction
 
 HYPOTHESES_VERSION = 1
 
@@ -64,6 +64,11 @@ class HypothesisSet:
     meta: dict = field(default_factory=dict)
     """Backend settings and notes (a simulation says so here)."""
 
+    @property
+    def simulation(self) -> bool:
+        """Whether a simulation made them (the ``simulated`` backend: drawn from the truth)."""
+        return bool(self.meta.get("simulation"))
+
     def to_dict(self) -> dict:
         return {
             "version": HYPOTHESES_VERSION,
@@ -104,6 +109,7 @@ def write_top1_submission(pred_dir: str | Path, hyps: HypothesisSet) -> list[Pat
         if top is None:
             raise SatsfmError(f"image {stem} has no cross-view hypothesis, not even a fallback")
         status = f"crossview-{hyps.backend}" + ("" if im.status == "ok" else f" {im.status}")
+        status = labelled_status(status, hyps.simulation)
         pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, im.top_cam_from_enu(), confidence=im.confidence,
                                     status=status)  # fmt: skip
         paths.append(write_prediction(pred_dir, pred))

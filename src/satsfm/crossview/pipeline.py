@@ -4,9 +4,11 @@ Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the ba
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
 ``OUT/crossview/config.json``. A rerun with the same settings (the backend's defaults included) reuses the
 finished hypotheses.
-Given SfM submodels already built, each registered image's pitch and roll come from its submodel's
-gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the backend's own search, and where its
-ground ends from the points it observes (``sfm.ground.ground_rows_of_submodels``).
+Each image's camera is the user's calibration, else its SfM camera when a submodel registered it, else
+its EXIF prior (``satsfm.camera.prior``), else unknown. Given SfM submodels, each registered image's pitch
+and roll come from its submodel's gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the
+backend's own search, and where its ground ends from the points it observes
+(``sfm.ground.ground_rows_of_submodels``). Nothing here reads the site's ``reference/``.
 """
 
 from __future__ import annotations
@@ -16,13 +18,15 @@ import json
 import logging
 import shutil
 import time
+from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from satsfm.camera.prior import NO_PRIOR, read_image_cameras
 from satsfm.crossview.backends import Query, SearchArea, backend_settings, make_backend
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
 from satsfm.crossview.tiling import site_frame, tile_raster
@@ -30,11 +34,12 @@ from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
-from satsfm.io.wriva import read_metadata
 from satsfm.sfm.ground import ground_rows_of_submodels
-from satsfm.sfm.submodel import Submodel, gravity_pitch_roll_deg
+from satsfm.sfm.submodel import Submodel, gravity_pitch_roll_deg, intrinsics_of_submodels
 
 log = logging.getLogger(__name__)
+
+_INTRINSIC_FLOATS = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "p1", "p2")
 
 
 @dataclass(frozen=True)
@@ -59,20 +64,45 @@ def search_area(site: Site, conf: CrossviewConfig) -> SearchArea:
     return SearchArea(site.root, frame, rasters, cells)
 
 
-def _check_coverage(site: Site, area: SearchArea) -> None:
-    """With reference metadata, refuse rasters that cover none of the cameras and warn about the rest."""
-    points = [(e.lat_deg, e.lon_deg) for e in site.reference_extrinsics().values()]
-    if not points:
-        return
-    lat, lon = np.array(points).T
-    inside = np.zeros(len(points), bool)
-    for r in area.rasters:
-        inside |= r.contains_pixel(*r.pixel_from_lat_lon(lat, lon))
-    if not inside.any():
-        raise SatsfmError(f"site {site.root}: its satellite rasters do not cover any of its {len(points)} "
-                          "reference cameras")  # fmt: skip
-    if not inside.all():
-        log.warning("crossview: %d of %d reference cameras lie outside every raster", (~inside).sum(), len(points))
+def _check_rasters(area: SearchArea) -> None:
+    """Refuse a raster that holds no valid pixel (all nodata or transparent): nothing to match against."""
+    for raster in area.rasters:
+        if raster.valid_fraction() == 0.0:
+            raise SatsfmError(f"raster {raster.path} holds no valid pixel (all nodata)")
+
+
+def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: str | Path | None = None) -> list[Query]:
+    """The backend's query of every image: its camera (module docstring), SfM's gravity and ground rows."""
+    cameras, _ = read_image_cameras(site, calibration)
+    sfm_cameras = intrinsics_of_submodels(submodels)
+    gravity = {stem: (round(float(p), 4), round(float(r), 4))
+               for stem, (p, r) in gravity_pitch_roll_deg(submodels).items()}  # fmt: skip
+    ground_rows = {stem: np.round(rows, 1) for stem, rows in ground_rows_of_submodels(submodels).items()}
+    queries = []
+    for path in site.image_paths:
+        camera = cameras.get(path.name)
+        if camera is not None and camera.calibrated:
+            k, source = camera.intrinsics, camera.source
+        elif path.stem in sfm_cameras:  # rounded, as gravity: a second SfM pass that changed nothing reuses
+            k, source = replace(sfm_cameras[path.stem], **{f: round(getattr(sfm_cameras[path.stem], f), 6)
+                                                          for f in _INTRINSIC_FLOATS}), "sfm"  # fmt: skip
+        elif camera is not None:
+            k, source = camera.intrinsics, camera.source
+        else:
+            k, source = None, NO_PRIOR  # unreadable: the backend says so
+        queries.append(Query(path.stem, path, k, source, gravity.get(path.stem), ground_rows.get(path.stem)))
+    return queries
+
+
+def _queries_digest(queries: Sequence[Query]) -> str:
+    """What the hypotheses depend on of the queries: cameras, gravity, ground rows."""
+    digest = hashlib.sha1()
+    for q in queries:
+        k = None if q.intrinsics is None else asdict(q.intrinsics)
+        digest.update(json.dumps([q.stem, q.intrinsics_source, k, q.gravity_pitch_roll_deg]).encode())
+        if q.ground_rows_px is not None:
+            digest.update(q.ground_rows_px.tobytes())
+    return digest.hexdigest()
 
 
 def run(
@@ -81,26 +111,22 @@ def run(
     conf: CrossviewConfig | None = None,
     submodels: Sequence[Submodel] = (),
     reuse_from: str | Path | None = None,
+    calibration: str | Path | None = None,
 ) -> HypothesisSet:
     """``submodels``: the site's SfM submodels, when built (see the module docstring). ``reuse_from``:
-    another run folder of the site whose hypotheses are copied when they ran with the same settings."""
+    another run folder of the site whose hypotheses are copied when they ran with the same settings.
+    ``calibration``: the user's calibration file (``satsfm.camera.calibration``)."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
-    gravity = {stem: (round(float(p), 4), round(float(r), 4))
-               for stem, (p, r) in gravity_pitch_roll_deg(submodels).items()}  # fmt: skip
-    ground_rows = {stem: np.round(rows, 1) for stem, rows in ground_rows_of_submodels(submodels).items()}
-    ground_digest = hashlib.sha1()
-    for stem, rows in sorted(ground_rows.items()):
-        ground_digest.update(stem.encode() + rows.tobytes())
+    queries = image_queries(site, submodels, calibration)
     backend = make_backend(conf.backend, top_k=conf.top_k, seed=conf.seed, **conf.backend_settings)
     # every setting the backend runs with, its defaults too (hypotheses of another version are not reused),
     # as JSON reads it back (tuples as lists)
     settings = json.loads(json.dumps({
         "site": str(site.root.resolve()), "crossview": conf.to_dict(), "backend": backend_settings(backend),
-        "gravity_pitch_roll_deg": {stem: list(pr) for stem, pr in sorted(gravity.items())},
-        "ground_rows_sha1": ground_digest.hexdigest()}))  # fmt: skip
+        "queries_sha1": _queries_digest(queries)}))  # fmt: skip
     for folder in (cv_dir, *([Path(reuse_from) / "crossview"] if reuse_from is not None else [])):
         if (folder / "hypotheses.json").exists() and (folder / "config.json").exists() \
                 and read_json_object(folder / "config.json") == settings:  # fmt: skip
@@ -110,25 +136,20 @@ def run(
             return read_hypotheses(hyp_path)
     config_path = cv_dir / "config.json"
     area = search_area(site, conf)
-    _check_coverage(site, area)
+    _check_rasters(area)
     started = time.perf_counter()
-    queries = []
-    for path in site.image_paths:
-        ref_path = site.reference_paths.get(path.stem)
-        meta = read_metadata(ref_path) if ref_path is not None else None
-        queries.append(Query(path.stem, path, meta.intrinsics if meta is not None else None, meta,
-                             gravity.get(path.stem), ground_rows.get(path.stem)))  # fmt: skip
     with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None) as bar:
         images = backend.localize_all(queries, area, lambda stem: bar.update())
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
+    sources = Counter(q.intrinsics_source for q in queries)
     log.info(
-        "crossview %s: %d images (%d with SfM gravity, %d with SfM ground), %d cells in %d raster(s), top-%d each, "
-        "%.1f s -> %s",
-        conf.backend, len(images), len(set(gravity) & set(images)), len(set(ground_rows) & set(images)),
-        len(area.cells), len(area.rasters), conf.top_k,
-        time.perf_counter() - started, cv_dir,
+        "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %d cells in %d raster(s), "
+        "top-%d each, %.1f s -> %s",
+        conf.backend, len(images), ", ".join(f"{n} {src}" for src, n in sorted(sources.items())),
+        sum(q.gravity_pitch_roll_deg is not None for q in queries), sum(q.ground_rows_px is not None for q in queries),
+        len(area.cells), len(area.rasters), conf.top_k, time.perf_counter() - started, cv_dir,
     )  # fmt: skip
     return hyps

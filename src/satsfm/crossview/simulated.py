@@ -1,7 +1,8 @@
 """The ``simulated`` backend: hypotheses made from the reference poses by a stated noise model.
 
-A SIMULATION for ablations and for testing later stages without a matcher; it refuses sites without
-reference metadata and labels every output as simulated. Per image, with one seeded generator:
+A SIMULATION for ablations and for testing later stages without a matcher: the one backend that reads
+the site's ``reference/`` (the queries carry no truth), refusing a site without it, and every output
+is labelled as simulated. Per image, with one seeded generator:
 
 - with probability ``outlier_rate`` the top-1 is a uniform outlier: east/north uniform over the
   cells' extent, heading uniform;
@@ -29,6 +30,8 @@ from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
 from satsfm.io.jsonfile import read_json_object
+from satsfm.io.site import load_site
+from satsfm.io.wriva import WrivaExtrinsics
 
 NAME = "simulated"
 
@@ -85,17 +88,25 @@ class SimulatedBackend:
         self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
         self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
         self._motion: RigidMotion2d | None = None
+        self._truth: dict[str, WrivaExtrinsics] = {}
+
+    def _reference(self, stem: str, area: SearchArea) -> WrivaExtrinsics:
+        """The image's reference pose, read from the site's ``reference/``."""
+        if not self._truth:
+            self._truth = load_site(area.site_root).reference_extrinsics()
+        ext = self._truth.get(stem)
+        if ext is None:
+            raise SatsfmError(f"the simulated backend needs reference metadata, and {stem} has none")
+        if not ext.has_orientation:
+            raise SatsfmError(f"the simulated backend needs a full reference pose, and {stem} lacks one")
+        return ext
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea,
                      progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
         return localize_each(self, queries, area, progress)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
-        if query.reference is None:
-            raise SatsfmError(f"the simulated backend needs reference metadata, and {query.stem} has none")
-        ext = query.reference.extrinsics
-        if ext is None or not ext.has_orientation:
-            raise SatsfmError(f"the simulated backend needs a full reference pose, and {query.stem} lacks one")
+        ext = self._reference(query.stem, area)
         if self._motion is None:
             self._motion = doppelganger_motion(area, np.random.default_rng([self.seed, 1]))
         # One generator per image, keyed by the stem: results do not depend on the order images come in.

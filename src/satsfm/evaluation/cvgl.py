@@ -58,6 +58,8 @@ class CvglScore:
     p90_heading_error_deg: float | None
     median_heading_error_deg: float | None
     per_image: tuple[ImageScore, ...]
+    n_simulated: int = 0
+    """Predictions labelled as made from a simulation (``io.submission.SIMULATION_LABEL``)."""
 
     @property
     def scorer_key(self) -> str:
@@ -124,6 +126,7 @@ def score_predictions(
         p90_heading_error_deg=_percentile(heading_errors, 90),
         median_heading_error_deg=_percentile(heading_errors, 50),
         per_image=tuple(per_image),
+        n_simulated=sum(predictions[s].simulated for s in stems if s in predictions),
     )
 
 

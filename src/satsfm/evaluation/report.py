@@ -109,6 +109,10 @@ def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
     cameras = read_json_object(out_dir / "export" / "cameras.geojson")
     camera_map = _png_data_uri(_map_png(Path(site_dir), cameras))
     sections = [f'<h2>Cameras</h2><img alt="cameras on the satellite image" src="{camera_map}">']
+    alignment = out_dir / "aligned" / "alignment.json"
+    if alignment.exists() and read_json_object(alignment).get("simulation"):
+        sections.insert(0, '<p class="simulation">SIMULATION: the cross-view hypotheses of this run were drawn from '
+                        "the truth (the simulated backend). Nothing here is a localization result.</p>")  # fmt: skip
     eval_dir = out_dir / "eval"
     if (eval_dir / "tables.md").exists():
         sections.append(_markdown_to_html((eval_dir / "tables.md").read_text()))
@@ -129,7 +133,8 @@ def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>satsfm report</title><style>"
             "body{font-family:sans-serif;max-width:1000px;margin:auto}img{max-width:100%}"
             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-            "pre{background:#f4f4f4;padding:6px;overflow-x:auto}</style></head><body>"
+            "pre{background:#f4f4f4;padding:6px;overflow-x:auto}"
+            ".simulation{background:#b00020;color:#fff;font-weight:bold;padding:8px}</style></head><body>"
             f"<h1>satsfm report: {html.escape(Path(site_dir).name)}</h1>" + "\n".join(sections)
             + "</body></html>")  # fmt: skip
     path = out_dir / "report.html"

@@ -37,7 +37,7 @@ from satsfm.geo.enu import LocalEnu
 from satsfm.geo.similarity import robust_sim3d
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
-from satsfm.io.submission import Prediction, read_predictions
+from satsfm.io.submission import Prediction, read_predictions, status_kind
 from satsfm.io.wriva import WrivaExtrinsics
 
 log = logging.getLogger(__name__)
@@ -70,6 +70,11 @@ def _scale_to_truth(rec: pycolmap.Reconstruction, frame: LocalEnu, refs: Mapping
     return None if truth_from_model is None else truth_from_model.scale
 
 
+def evaluate_if_reference(out_dir: str | Path, site_dir: str | Path) -> dict | None:
+    """:func:`evaluate`, when the site has reference metadata to score against; else None."""
+    return evaluate(out_dir, site_dir) if load_site(site_dir).reference_paths else None
+
+
 def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     site = load_site(site_dir)
@@ -86,9 +91,9 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     enu = LocalEnu.from_dict(read_json_object(out_dir / "aligned" / "origin.json"))
     valid_threshold_m = alignment["config"]["outlier_threshold_m"]
 
-    aligned = {s: p for s, p in final.items() if (p.status or "").startswith("aligned")}
+    aligned = {s: p for s, p in final.items() if status_kind(p.status).startswith("aligned")}
     robust = {s: aligned.get(s, top1.get(s)) for s in final if s in aligned or s in top1}
-    faildet = {s: p for s, p in final.items() if p.status == "aligned"}
+    faildet = {s: p for s, p in final.items() if status_kind(p.status) == "aligned"}
     valid = []
     for stem, pose in aligned.items():
         if stem in top1:
@@ -114,6 +119,7 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
 
     summary = {
         "site": site.name,
+        "simulation": bool(alignment.get("simulation")),
         "median_error_m": {k: _median(scores[k]) for k in ("ours", "robust", "faildet", "sfm_valid", "sfm_all",
                                                            "satgnd_valid")},
         "median_heading_error_deg": {k: _median(scores[k], heading=True) for k in ("ours", "robust", "faildet")},
@@ -149,8 +155,17 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 
 def tables_markdown(s: dict) -> str:
     m, h, im = s["median_error_m"], s["median_heading_error_deg"], s["images"]
+    banner = (
+        [
+            "**SIMULATION**: these hypotheses were drawn from the truth (the `simulated` backend); no figure "
+            "here is a localization result.",
+            "",
+        ]
+        if s.get("simulation")
+        else []
+    )
     lines = [
-        f"# {s['site']}", "",
+        f"# {s['site']}", "", *banner,
         "Table 2: median error per image", "",
         "| variant | position (m) | heading (deg) |", "|---|---|---|",
         f"| Ours (top-1 cross-view) | {_fmt(m['ours'])} | {_fmt(h['ours'])} |",

@@ -135,6 +135,16 @@ class GeoRaster:
         return np.stack([lat, lon], axis=-1)
 
     # --- pixels -------------------------------------------------------------------------------------
+    def valid_fraction(self) -> float:
+        """The fraction of pixels holding data (by the dataset's mask: nodata and alpha), from a read
+        decimated to about ``_STRETCH_SAMPLE_PX`` across."""
+        import rasterio
+
+        scale = max(1, int(np.ceil(max(self.width, self.height) / _STRETCH_SAMPLE_PX)))
+        shape = (max(1, self.height // scale), max(1, self.width // scale))
+        with rasterio.open(self.path) as ds:
+            return float(np.count_nonzero(ds.dataset_mask(out_shape=shape)) / (shape[0] * shape[1]))
+
     def read(self, window: PixelWindow | None = None) -> np.ndarray:
         """Raw pixels ``(H, W, bands)`` in the file's dtype; outside the raster reads as 0."""
         import rasterio

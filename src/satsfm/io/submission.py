@@ -3,6 +3,8 @@
 Each file holds ``lat``, ``lon`` (WGS84 degrees, float64), ``heading`` and ``pitch`` (degrees) always
 -- the organisers' scorer zeroes the whole geo score when any file lacks them -- plus our own keys
 ``confidence`` (0..1) and ``status`` (how the estimate was obtained; stages document their values).
+A prediction made from simulated hypotheses (the ``simulated`` backend, which draws them from the
+truth) carries ``SIMULATION_LABEL`` at the end of its status, wherever it was written.
 """
 
 from __future__ import annotations
@@ -28,6 +30,19 @@ heading written this way is scored without the 1-2 deg convergence bias.
 """
 
 
+SIMULATION_LABEL = " [SIMULATED from reference/]"
+
+
+def labelled_status(status: str, simulation: bool) -> str:
+    """``status`` with ``SIMULATION_LABEL`` when the estimate came from a simulation."""
+    return status + SIMULATION_LABEL if simulation and not status.endswith(SIMULATION_LABEL) else status
+
+
+def status_kind(status: str | None) -> str:
+    """A status without its simulation label (``aligned``, ``crossview-fallback: ...``); "" for none."""
+    return (status or "").removesuffix(SIMULATION_LABEL)
+
+
 @dataclass(frozen=True)
 class Prediction:
     """One image's predicted geo-pose as written in a WRIVA-CVGL submission."""
@@ -39,6 +54,10 @@ class Prediction:
     pitch_deg: float | None
     confidence: float | None = None
     status: str | None = None
+
+    @property
+    def simulated(self) -> bool:
+        return (self.status or "").endswith(SIMULATION_LABEL)
 
 
 def submission_heading_deg(

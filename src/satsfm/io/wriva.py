@@ -7,7 +7,7 @@ key is kept in ``extra`` and written back unchanged. Conventions of the angles: 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -92,6 +92,18 @@ class WrivaIntrinsics:
         """The 3x3 pinhole matrix K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    @property
+    def has_distortion(self) -> bool:
+        return any((self.k1, self.k2, self.k3, self.p1, self.p2))
+
+    def scaled_to(self, width: int, height: int) -> WrivaIntrinsics:
+        """The same camera for an image resampled to ``width`` x ``height`` px (pixel centres kept)."""
+        if self.width is None or self.height is None or (self.width, self.height) == (width, height):
+            return replace(self, width=width, height=height)
+        sx, sy = width / self.width, height / self.height
+        return replace(self, fx=self.fx * sx, fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
+                       cy=(self.cy + 0.5) * sy - 0.5, width=width, height=height)  # fmt: skip
+
 
 @dataclass(frozen=True)
 class WrivaMetadata:
@@ -114,6 +126,30 @@ def _find_lat_lon(data: Mapping[str, Any]) -> tuple[Any, Any] | None:
     return None
 
 
+def intrinsics_from_dict(intr: Mapping[str, Any], where: str = "intrinsics") -> WrivaIntrinsics | None:
+    """Parse a WRIVA ``intrinsics`` object (``fx`` and either ``cx, cy`` or ``columns, rows`` needed, the rest
+    defaulted: ``fy = fx``, no distortion); None when ``fx`` or the principal point is missing, a
+    :class:`SatsfmError` for a value that is not a number."""
+    if intr.get("fx") is None:
+        return None
+    val = {k: json_number(intr.get(k), f"{where}.{k}") for k in _INTRINSIC_KEYS}
+    width = int(val["columns"]) if val["columns"] is not None else None
+    height = int(val["rows"]) if val["rows"] is not None else None
+    cx = val["cx"] if val["cx"] is not None else None if width is None else width / 2.0
+    cy = val["cy"] if val["cy"] is not None else None if height is None else height / 2.0
+    if cx is None or cy is None:
+        return None
+    return WrivaIntrinsics(
+        fx=val["fx"],
+        fy=val["fy"] if val["fy"] is not None else val["fx"],
+        cx=cx,
+        cy=cy,
+        width=width,
+        height=height,
+        **{k: val[k] or 0.0 for k in ("k1", "k2", "k3", "p1", "p2")},
+    )
+
+
 def metadata_from_dict(data: Mapping[str, Any], where: str = "metadata") -> WrivaMetadata:
     """Parse a WRIVA metadata object; missing sections give ``None``, wrong types a :class:`SatsfmError`."""
     extrinsics = None
@@ -129,24 +165,8 @@ def metadata_from_dict(data: Mapping[str, Any], where: str = "metadata") -> Wriv
                 lon,
                 *(json_number(ext.get(k), f"{where}: extrinsics.{k}") for k in ("alt", "omega", "phi", "kappa")),
             )
-    intrinsics = None
     intr = data.get("intrinsics")
-    if isinstance(intr, Mapping) and intr.get("fx") is not None:
-        val = {k: json_number(intr.get(k), f"{where}: intrinsics.{k}") for k in _INTRINSIC_KEYS}
-        width = int(val["columns"]) if val["columns"] is not None else None
-        height = int(val["rows"]) if val["rows"] is not None else None
-        cx = val["cx"] if val["cx"] is not None else None if width is None else width / 2.0
-        cy = val["cy"] if val["cy"] is not None else None if height is None else height / 2.0
-        if cx is not None and cy is not None:
-            intrinsics = WrivaIntrinsics(
-                fx=val["fx"],
-                fy=val["fy"] if val["fy"] is not None else val["fx"],
-                cx=cx,
-                cy=cy,
-                width=width,
-                height=height,
-                **{k: val[k] or 0.0 for k in ("k1", "k2", "k3", "p1", "p2")},
-            )
+    intrinsics = intrinsics_from_dict(intr, f"{where}: intrinsics") if isinstance(intr, Mapping) else None
     fname = data.get("fname")
     extra = {k: v for k, v in data.items() if k not in _MODELLED_KEYS}
     return WrivaMetadata(

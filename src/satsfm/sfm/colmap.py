@@ -8,13 +8,14 @@ import io
 import logging
 import os
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
+from satsfm.errors import SatsfmError
 from satsfm.io.wriva import WrivaIntrinsics
 from satsfm.sfm.config import SfmConfig
 from satsfm.sfm.pairs import Pair, ordered
@@ -55,19 +56,57 @@ def colmap_log_to(log_dir: Path) -> Iterator[None]:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """A COLMAP camera model and its parameters (COLMAP pixel convention: centres at +0.5)."""
+    """A COLMAP camera model and its parameters (COLMAP pixel convention: centres at +0.5); ``fixed``: a
+    calibration, never refined; ``prior_focal``: whether the focal length is known well enough for COLMAP
+    to trust it (an EXIF value, or a calibration) or only a starting guess."""
 
     model: str
     params: tuple[float, ...]
+    fixed: bool = False
+    prior_focal: bool = True
 
     @classmethod
-    def from_wriva(cls, k: WrivaIntrinsics) -> CameraSpec:
+    def from_wriva(cls, k: WrivaIntrinsics, *, fixed: bool = False, prior_focal: bool = True) -> CameraSpec:
         cx, cy = k.cx + 0.5, k.cy + 0.5  # OpenCV -> COLMAP pixel centres (docs/conventions.md)
         if k.k1 == k.k2 == k.k3 == k.p1 == k.p2 == 0.0:
-            return cls("PINHOLE", (k.fx, k.fy, cx, cy))
-        if k.k3 == 0.0:
-            return cls("OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2))
-        return cls("FULL_OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2, k.k3, 0.0, 0.0, 0.0))
+            model, params = "PINHOLE", (k.fx, k.fy, cx, cy)
+        elif k.k3 == 0.0:
+            model, params = "OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2)
+        else:
+            model, params = "FULL_OPENCV", (k.fx, k.fy, cx, cy, k.k1, k.k2, k.p1, k.p2, k.k3, 0.0, 0.0, 0.0)
+        return cls(model, params, fixed, prior_focal)
+
+    @classmethod
+    def self_calibrating(cls, focal_px: float, width: int, height: int, *, prior_focal: bool) -> CameraSpec:
+        """A SIMPLE_RADIAL camera (focal, centred principal point, no distortion yet) for SfM to refine."""
+        return cls("SIMPLE_RADIAL", (focal_px, width / 2.0, height / 2.0, 0.0), False, prior_focal)
+
+
+def intrinsics_from_camera(model: str, width: int, height: int, params: Sequence[float]) -> WrivaIntrinsics:
+    """A COLMAP camera as OpenCV intrinsics (pixel centres at integers; radial and tangential terms in
+    OpenCV's form); the models ``satsfm`` writes and COLMAP's other perspective ones up to FULL_OPENCV's
+    first five distortion terms. A :class:`SatsfmError` for a fisheye or unknown model."""
+    p = [float(v) for v in params]
+    if model == "SIMPLE_PINHOLE":
+        fx = fy = p[0]
+        rest: list[float] = []
+    elif model in ("SIMPLE_RADIAL", "RADIAL"):
+        fx = fy = p[0]
+        rest = p[3:]
+    else:
+        if model not in ("PINHOLE", "OPENCV", "FULL_OPENCV"):
+            raise SatsfmError(f"COLMAP camera model {model} is not supported here (a perspective model is needed)")
+        fx, fy = p[0], p[1]
+        p = [fx, p[2], p[3], *p[4:]]
+        rest = p[3:]
+    cx, cy = p[1] - 0.5, p[2] - 0.5
+    k1, k2, p1, p2, k3 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if model in ("SIMPLE_RADIAL", "RADIAL"):
+        k1, k2 = (rest + [0.0, 0.0])[:2]
+    elif model in ("OPENCV", "FULL_OPENCV"):
+        k1, k2, p1, p2 = rest[:4]
+        k3 = rest[4] if model == "FULL_OPENCV" else 0.0
+    return WrivaIntrinsics(fx, fy, cx, cy, width, height, k1, k2, k3, p1, p2)
 
 
 def _extraction_options(conf: SfmConfig) -> pycolmap.FeatureExtractionOptions:
@@ -81,12 +120,12 @@ def _extraction_options(conf: SfmConfig) -> pycolmap.FeatureExtractionOptions:
 def extract_features(
     database: Path,
     image_dir: Path,
-    groups: Sequence[tuple[CameraSpec | None, list[str]]],
+    groups: Sequence[tuple[CameraSpec, list[str]]],
     conf: SfmConfig,
     progress: Callable[[int], None] = lambda n: None,
 ) -> None:
-    """SIFT for each group of image names, one COLMAP camera per group: the given spec, or (None) a
-    SIMPLE_RADIAL camera whose focal prior COLMAP takes from EXIF (else 1.2 x the longest side).
+    """SIFT for each group of image names, one COLMAP camera per group with the spec's parameters (and,
+    for a spec without ``prior_focal``, COLMAP told that its focal length is a guess).
 
     The images are imported first, in the order given: the extractor's threads would otherwise number
     them in the order they finish, and the mapper's choices follow image ids (two runs of the demo, one
@@ -94,10 +133,15 @@ def extract_features(
     pycolmap.Database.open(database).close()  # creates it
     for spec, names in groups:
         reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = "SIMPLE_RADIAL" if spec is None else spec.model
-        if spec is not None:
-            reader.camera_params = ",".join(f"{p:.10g}" for p in spec.params)
+        reader.camera_model = spec.model
+        reader.camera_params = ",".join(f"{p:.10g}" for p in spec.params)
         pycolmap.import_images(database, image_dir, pycolmap.CameraMode.SINGLE, names, reader)
+        if not spec.prior_focal:
+            with pycolmap.Database.open(database) as db:
+                camera_id = next(im.camera_id for im in db.read_all_images() if im.name == names[0])
+                camera = db.read_camera(camera_id)
+                camera.has_prior_focal_length = False
+                db.update_camera(camera)
         pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=_extraction_options(conf),
                                   device=pycolmap.Device.cpu)  # fmt: skip
@@ -209,20 +253,45 @@ def incremental_mapping(
     return pycolmap.incremental_mapping(database, image_dir, out_dir, options=options, next_image_callback=next_image)
 
 
-def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: int) -> dict[int, list[float]]:
-    """Refine the focal length and distortion of ``rec``'s cameras by bundle adjustment and write them
-    to the database; returns the new parameters per camera id."""
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = True
-    options.refine_extra_params = True
-    options.refine_principal_point = False
-    options.ceres.solver_options.num_threads = num_threads
-    pycolmap.bundle_adjustment(rec, options)
+def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: int,
+                   fixed_camera_ids: Collection[int] = (),
+                   min_images_for_principal_point: int = 3) -> dict[int, list[float]]:  # fmt: skip
+    """Refine the focal length and distortion of ``rec``'s cameras but ``fixed_camera_ids`` by bundle
+    adjustment, then also the principal point of those that ``min_images_for_principal_point`` or more of
+    its images see (fewer cannot pin it down), and write them to the database; returns the new parameters
+    per refined camera id."""
+    images_per_camera: dict[int, int] = {}
+    for image_id in rec.reg_image_ids():
+        camera_id = rec.image(image_id).camera_id
+        images_per_camera[camera_id] = images_per_camera.get(camera_id, 0) + 1
+    refined = [c for c in rec.cameras if c not in fixed_camera_ids]
+    well_seen = [c for c in refined if images_per_camera.get(c, 0) >= min_images_for_principal_point]
+    for refine_principal_point, variable in ((False, refined), (True, well_seen)):
+        if not variable:
+            continue
+        options = pycolmap.BundleAdjustmentOptions()
+        options.refine_focal_length = options.refine_extra_params = True
+        options.refine_principal_point = refine_principal_point
+        options.ceres.solver_options.num_threads = num_threads
+        config = pycolmap.BundleAdjustmentConfig()
+        for image_id in rec.reg_image_ids():
+            config.add_image(image_id)
+        for camera_id in rec.cameras:
+            if camera_id not in variable:
+                config.set_constant_cam_intrinsics(camera_id)
+        config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+        pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
     with pycolmap.Database.open(database) as db:
         calibrated = {}
         for camera in db.read_all_cameras():
-            if camera.camera_id in rec.cameras:
+            if camera.camera_id in refined:
                 camera.params = rec.cameras[camera.camera_id].params
                 db.update_camera(camera)
                 calibrated[camera.camera_id] = [float(v) for v in camera.params]
         return calibrated
+
+
+def fixed_camera_ids(database: Path, fixed_names: Collection[str]) -> set[int]:
+    """The database's camera ids of the images named (their calibrated cameras)."""
+    with pycolmap.Database.open(database) as db:
+        return {im.camera_id for im in db.read_all_images() if im.name in fixed_names}

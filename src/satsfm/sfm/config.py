@@ -6,7 +6,6 @@ from dataclasses import asdict, dataclass, fields
 
 from satsfm.errors import SatsfmError
 
-INTRINSICS_SOURCES = ("auto", "reference", "estimate")
 DOPPELGANGER_METHODS = ("none", "geo")
 
 
@@ -51,8 +50,6 @@ class SfmConfig:
     geo_vote_radius_m: float = 30.0
     """... and this distance. Campus, 60 views: 20, 30 and 50 m vote alike (the implications cluster at
     the image and at its twin)."""
-    intrinsics: str = "auto"
-    """auto: from reference/ JSON when present, else estimated; reference: required; estimate: ignore JSON."""
     max_image_size: int = 1600
     max_num_features: int = 8192
     num_threads: int = 2
@@ -96,8 +93,6 @@ class SfmConfig:
     seed: int = 0
 
     def validated(self) -> SfmConfig:
-        if self.intrinsics not in INTRINSICS_SOURCES:
-            raise SatsfmError(f"sfm intrinsics must be one of {', '.join(INTRINSICS_SOURCES)}, not {self.intrinsics!r}")
         if self.doppelganger not in DOPPELGANGER_METHODS:
             raise SatsfmError(
                 f"sfm doppelganger method must be one of {', '.join(DOPPELGANGER_METHODS)}, not {self.doppelganger!r}"

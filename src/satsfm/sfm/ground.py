@@ -30,8 +30,8 @@ from satsfm.sfm.submodel import Submodel, has_trusted_up
 
 def ground_rows_px(sub: Submodel, *, window_px: int = 6, min_track_length: int = 3, ground_percentile: float = 1.0,
                    above_fraction: float = 0.3) -> dict[str, np.ndarray]:  # fmt: skip
-    """Per image stem of ``sub``, ``(width,)`` float rows (pixel-centre indices, NaN where no evidence):
-    the image sees ground below that row in that column (module docstring)."""
+    """Per image stem of ``sub``, ``(width,)`` float rows (pixel-centre indices of the undistorted image,
+    NaN where no evidence): the image sees ground below that row in that column (module docstring)."""
     rec = pycolmap.Reconstruction(sub.path)
     up = sub.up_model / np.linalg.norm(sub.up_model)
     point_ids = np.array([i for i, p in rec.points3D.items() if p.track.length() >= min_track_length], np.int64)
@@ -64,7 +64,10 @@ def _lowest_foot_per_column(image: pycolmap.Image, camera: pycolmap.Camera, feet
     feet_cam = feet_cam[feet_cam[:, 2] > 1e-9]
     if len(feet_cam) == 0:
         return bound
-    uv = np.asarray(camera.img_from_cam(feet_cam)) - 0.5  # COLMAP pixel corners -> pixel-centre indices
+    # in the undistorted image (the camera's pinhole part), as the cross-view matcher sees it; COLMAP's pixel
+    # corners -> pixel-centre indices
+    uv = (feet_cam[:, :2] / feet_cam[:, 2:]) @ camera.calibration_matrix()[:2, :2].T
+    uv += camera.calibration_matrix()[:2, 2] - 0.5
     cols = np.round(uv[:, 0]).astype(np.int64)[:, None] + np.arange(-window_px, window_px + 1)[None, :]
     rows = np.broadcast_to(np.clip(uv[:, 1], -1.0, camera.height)[:, None], cols.shape)
     inside = (cols >= 0) & (cols < camera.width)

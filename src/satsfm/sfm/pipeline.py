@@ -3,7 +3,8 @@
 Steps, each resumable (a rerun with the same settings skips finished steps; changed settings redo the
 step and everything after it):
 
-1. ``features``: SIFT per image through pycolmap, cameras from known intrinsics or estimated;
+1. ``features``: SIFT per image through pycolmap, cameras from the user's calibration, else from EXIF
+   (``satsfm.camera``), grouped as COLMAP groups them;
 2. ``pairs``: VLAD retrieval top-N (exhaustive for small collections), plus spatial pairs from priors;
 3. ``matches``: matching and strict geometric verification of the listed pairs;
 4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given), listed;
@@ -23,17 +24,17 @@ import itertools
 import json
 import logging
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from satsfm.camera.prior import ImageCamera, describe_sources, read_image_cameras
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
-from satsfm.io.wriva import read_metadata
 from satsfm.sfm import colmap
 from satsfm.sfm.config import SfmConfig
 from satsfm.sfm.doppelganger import PrunedPair, prune_by_priors, vote_priors
@@ -54,7 +55,7 @@ log = logging.getLogger(__name__)
 
 STEPS = ("features", "pairs", "matches", "prune", "mapping")
 STEP_SETTINGS = {
-    "features": ("intrinsics", "max_image_size", "max_num_features"),
+    "features": ("max_image_size", "max_num_features"),
     "pairs": ("num_neighbors", "vlad_clusters", "query_expansion", "prior_neighbors", "prior_max_distance_m",
               "prior_max_heading_diff_deg", "retrieval_with_priors", "seed"),
     "matches": ("min_num_inliers", "min_inlier_ratio", "ransac_max_trials"),
@@ -76,49 +77,24 @@ class SfmResult:
     summary: dict
 
 
-@dataclass(frozen=True)
-class _ImageInfo:
-    size: tuple[int, int]  # (width, height)
-    exif_camera: tuple  # (make, model, focal length mm, focal length 35 mm), None where absent
-
-
-def _inspect_images(site: Site) -> tuple[dict[str, _ImageInfo], list[str]]:
-    """One pass over the images: each one that decodes with its size and EXIF camera, and those that do not."""
-    from PIL import Image
-
-    infos, unreadable = {}, []
-    for path in site.image_paths:
-        try:
-            with Image.open(path) as im:
-                im.load()  # decode all of it: a truncated file fails here, not inside COLMAP
-                exif = im.getexif()
-                sub = exif.get_ifd(0x8769)
-                size = im.size
-        except (OSError, SyntaxError, ValueError):
-            unreadable.append(path.name)
-            continue
-        focal = sub.get(37386)
-        camera = (exif.get(271), exif.get(272), float(focal) if focal is not None else None, sub.get(41989))
-        infos[path.name] = _ImageInfo(size, camera)
-    return infos, unreadable
-
-
-def camera_groups(site: Site, infos: Mapping[str, _ImageInfo],
-                  conf: SfmConfig) -> list[tuple[colmap.CameraSpec | None, list[str]]]:  # fmt: skip
-    """Images sharing a COLMAP camera: by known intrinsics from the reference JSON (when the settings
-    allow it and its size matches the image), else by image size and EXIF camera and focal length."""
+def camera_groups(cameras: Mapping[str, ImageCamera]) -> list[tuple[colmap.CameraSpec, list[str]]]:
+    """Images sharing a COLMAP camera, as COLMAP's own reader groups them: a calibration is one camera
+    (kept fixed); an EXIF prior one per image size, make, model and focal length; an image with neither
+    one per size (focal 1.2 x the longest side, which COLMAP is told is a guess). SfM then self-calibrates
+    every camera but the calibrated ones (``SfmConfig.self_calibrate``)."""
     groups: dict[tuple, list[str]] = {}
-    specs: dict[tuple, colmap.CameraSpec | None] = {}
-    for name, info in infos.items():
-        stem = Path(name).stem
-        ref = site.reference_paths.get(stem) if conf.intrinsics != "estimate" else None
-        k = read_metadata(ref).intrinsics if ref is not None else None
-        if k is not None and (k.width, k.height) not in ((None, None), info.size):
-            k = None
-        if k is None and conf.intrinsics == "reference":
-            raise SatsfmError(f"{name}: no usable intrinsics in reference/ (--intrinsics reference)")
-        spec = colmap.CameraSpec.from_wriva(k) if k is not None else None
-        key = ("known", spec) if spec is not None else ("estimated", info.size, info.exif_camera)
+    specs: dict[tuple, colmap.CameraSpec] = {}
+    for name, camera in cameras.items():
+        width, height = camera.size
+        if camera.calibrated:
+            spec = colmap.CameraSpec.from_wriva(camera.intrinsics, fixed=True)
+            key: tuple = ("calibration", spec)
+        elif camera.intrinsics is not None:
+            spec = colmap.CameraSpec.self_calibrating(camera.intrinsics.fx, width, height, prior_focal=True)
+            key = ("exif", camera.size, camera.exif.device, round(camera.intrinsics.fx, 1))
+        else:
+            spec = colmap.CameraSpec.self_calibrating(1.2 * max(width, height), width, height, prior_focal=False)
+            key = ("none", camera.size)
         groups.setdefault(key, []).append(name)
         specs[key] = spec
     return [(specs[key], group) for key, group in groups.items()]
@@ -141,14 +117,15 @@ def _digest(data: object) -> str:
 class _Steps:
     """Which steps are done, with the settings they ran with (``steps.json``)."""
 
-    def __init__(self, out_dir: Path, conf: SfmConfig, priors_keys: Mapping[str, str]):
+    def __init__(self, out_dir: Path, conf: SfmConfig, input_keys: Mapping[str, str]):
+        """``input_keys``: per step, a digest of what it reads besides the settings (cameras, priors)."""
         self.path = out_dir / "steps.json"
         self.done = read_json_object(self.path) if self.path.exists() else {}
         self.keys = {}
         for step in STEPS:
             settings = {k: getattr(conf, k) for k in STEP_SETTINGS[step]}
-            if step in priors_keys:
-                settings["priors"] = priors_keys[step]
+            if step in input_keys:
+                settings["inputs"] = input_keys[step]
             self.keys[step] = _digest(settings)
         stale = next((s for s in STEPS if self.done.get(s) != self.keys[s]), None)
         if stale is not None:  # a step that must rerun invalidates every later one
@@ -171,27 +148,40 @@ def run(
     *,
     pairs_from_priors: bool = True,
     matches_from: str | Path | None = None,
+    calibration: str | Path | None = None,
 ) -> SfmResult:
     """Run the SfM stage on a site into ``out_dir/sfm`` (resumable); see the module docstring.
 
     ``priors`` (keyed by image stem) add spatial pairs unless ``pairs_from_priors`` is False, and prune.
     ``matches_from``: another run folder of the site whose finished features, pairs and matches a new
     ``out_dir`` starts from (copied; they are redone where the settings differ), and whose models, mapped
-    without pruning, are kept instead when the pruned ones register fewer images."""
+    without pruning, are kept instead when the pruned ones register fewer images. ``calibration``: the
+    user's calibration file (``satsfm.camera.calibration``); the other cameras come from EXIF
+    (``satsfm.camera.prior``) and are self-calibrated."""
     conf = (conf or SfmConfig()).validated()
     site = load_site(site_dir)
     sfm_dir = Path(out_dir) / "sfm"
     sfm_dir.mkdir(parents=True, exist_ok=True)
     if matches_from is not None and not (sfm_dir / "steps.json").exists():
         _copy_matches(Path(matches_from) / "sfm", sfm_dir)
+    cameras, unreadable = read_image_cameras(site, calibration)
+    groups = camera_groups(cameras)
     priors = dict(priors or {})
     priors_key = _digest({k: vars(v) for k, v in priors.items()})
-    steps = _Steps(sfm_dir, conf, {"pairs": priors_key if pairs_from_priors else _digest({}), "prune": priors_key})
+    steps = _Steps(
+        sfm_dir,
+        conf,
+        {
+            "features": _digest([[vars(spec), names] for spec, names in groups]),
+            "pairs": priors_key if pairs_from_priors else _digest({}),
+            "prune": priors_key,
+        },
+    )
     write_json(sfm_dir / "config.json", {"site": str(Path(site_dir).resolve()), "sfm": conf.to_dict(),
+                                         "calibration": None if calibration is None else str(calibration),
                                          "num_priors": len(priors)})  # fmt: skip
     database = sfm_dir / "database.db"
-    infos, unreadable = _inspect_images(site)
-    names = list(infos)
+    names = list(cameras)
     if not names:
         raise SatsfmError(f"site {site.root}: none of its {len(site.image_paths)} images can be read")
     for name in unreadable:
@@ -202,8 +192,9 @@ def run(
 
     with colmap.colmap_log_to(sfm_dir / "logs"):
         with timed(timings, "features", progress.update):
-            groups = camera_groups(site, infos, conf)
             if not steps.is_done("features"):
+                log.info("sfm: cameras of %d images: %s; %d COLMAP camera(s)", len(cameras), describe_sources(cameras),
+                         len(groups))  # fmt: skip
                 database.unlink(missing_ok=True)
                 with tqdm(total=len(names), desc="sfm features", unit="img", leave=False, disable=None) as bar:
                     colmap.extract_features(database, site.image_dir, groups, conf, bar.update)
@@ -240,13 +231,14 @@ def run(
         with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
                 links_path.unlink(missing_ok=True)  # of the models about to be replaced: redone after mapping
-                calibrate = conf.self_calibrate and any(spec is None for spec, _ in groups)
+                calibrate = conf.self_calibrate and any(not spec.fixed for spec, _ in groups)
                 # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches stay
                 # whole for another pruning, and for a second pass that starts from them
                 mapping_db = sfm_dir / "mapping.db"
                 shutil.copyfile(database, mapping_db)
                 colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
-                _map(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate)
+                fixed = {name for spec, group in groups if spec.fixed for name in group}
+                _map(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate, fixed_names=fixed)
                 mapping_db.unlink()
                 if matches_from is not None and counts["pruned_pairs"]:
                     _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
@@ -391,7 +383,8 @@ def _submodel_dirs(sfm_dir: Path) -> list[Path]:
     return sorted(dirs, key=lambda d: int(d.name))
 
 
-def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool) -> None:
+def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool,
+         fixed_names: Collection[str] = ()) -> None:  # fmt: skip
     for d in sfm_dir.iterdir():
         if d.is_dir() and (d.name.isdigit() or d.name == "mapper"):
             shutil.rmtree(d)
@@ -405,7 +398,9 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
         if k + 1 < passes:
             if largest is None or largest.num_reg_images() < 5:
                 break  # too little to calibrate on: keep the first pass
-            for camera_id, params in colmap.self_calibrate(database, largest, conf.mapping_num_threads).items():
+            fixed_ids = colmap.fixed_camera_ids(database, fixed_names)
+            for camera_id, params in colmap.self_calibrate(database, largest, conf.mapping_num_threads,
+                                                           fixed_ids).items():  # fmt: skip
                 log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
                          ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
     ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())

@@ -21,27 +21,39 @@ import pycolmap
 
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rotation_onto_z
 from satsfm.io.jsonfile import read_json_object, write_json
+from satsfm.io.wriva import WrivaIntrinsics
+from satsfm.sfm.colmap import intrinsics_from_camera
 
 SUBMODEL_JSON = "submodel.json"
 
 
 def robust_up(
-    rights: np.ndarray, ups: np.ndarray, centres: np.ndarray, max_roll_deg: float = 10.0, iterations: int = 3
+    rights: np.ndarray,
+    ups: np.ndarray,
+    centres: np.ndarray,
+    max_roll_deg: float = 10.0,
+    iterations: int = 3,
+    min_spread_ratio: float = 0.05,
 ) -> np.ndarray:
     """The up direction of a model from its cameras' right and up unit vectors and centres, all ``(N, 3)``.
 
     Upright photos keep their right vector horizontal however much they pitch, and people walk on
     roughly level ground, so up is the direction most orthogonal to every right vector and to the
-    spread of the centres: the smallest eigenvector of ``sum r r^T + sum d d^T / mean |d|^2`` (``d`` a
-    centre minus their mean). A small term ``0.01 * sum (I - u u^T)`` pulling towards the camera ups
-    decides what is left free (a few cameras facing one way on one spot); at 0.1 it tilted the up of an
-    11-image stretch of cameras all pitched -6 deg by 1.2 deg, at 0.01 by 0.1. Cameras rolled more than
-    ``max_roll_deg`` from the estimate are dropped and the estimate redone. The sign follows the ups.
+    directions the centres spread along: the smallest eigenvector of ``sum r r^T + S``, with ``S`` the
+    centres' scatter (``sum d d^T / mean |d|^2``, ``d`` a centre minus their mean) kept only along its
+    principal directions of at least ``min_spread_ratio`` of the largest variance. The small ones are
+    the camera heights and the jitter across a straight walk, noise of the same size in every direction
+    (camera heights vary by decimetres), which would otherwise pick up among them. A small term ``0.01 *
+    sum (I - u u^T)`` pulling towards the camera ups decides what is left free (a few cameras facing one
+    way on one spot). Cameras rolled more than ``max_roll_deg`` from the estimate are dropped and the
+    estimate redone. The sign follows the ups.
     """
     keep = np.ones(len(rights), bool)
     up = ups.mean(axis=0)
     d = centres - centres.mean(axis=0)
-    spread = d.T @ d / max(float((d**2).sum(axis=1).mean()), 1e-12)
+    variance, directions = np.linalg.eigh(d.T @ d / max(float((d**2).sum(axis=1).mean()), 1e-12))
+    major = variance >= min_spread_ratio * variance[-1]
+    spread = (directions[:, major] * variance[major]) @ directions[:, major].T
     for _ in range(iterations):
         r, u = rights[keep], ups[keep]
         m = r.T @ r + spread + 0.01 * (len(u) * np.eye(3) - u.T @ u)
@@ -63,6 +75,16 @@ class LevelledImage:
     tilt_deg: float  # angle between the camera's up and the model's up
     pitch_deg: float | None = None  # None in a submodel.json written before pitch and roll were recorded
     roll_deg: float | None = None
+    camera: dict | None = None
+    """The image's COLMAP camera after SfM: ``{model, width, height, params}`` (COLMAP pixel convention)."""
+
+    @property
+    def intrinsics(self) -> WrivaIntrinsics | None:
+        """The camera as OpenCV intrinsics (``sfm.colmap.intrinsics_from_camera``), when recorded."""
+        if self.camera is None:
+            return None
+        c = self.camera
+        return intrinsics_from_camera(c["model"], c["width"], c["height"], c["params"])
 
 
 @dataclass(frozen=True)
@@ -92,7 +114,7 @@ class Submodel:
             "images": [
                 {"name": im.name, "stem": Path(im.name).stem, "xy_level": list(im.xy), "z_level": im.z,
                  "yaw_level_deg": im.yaw_deg, "tilt_deg": im.tilt_deg, "pitch_deg": im.pitch_deg,
-                 "roll_deg": im.roll_deg}
+                 "roll_deg": im.roll_deg, "camera": im.camera}
                 for im in self.images
             ],
         }  # fmt: skip
@@ -109,6 +131,7 @@ def summarize_reconstruction(rec: pycolmap.Reconstruction, submodel_id: int, pat
     for name_id, R, c, cam_up in zip(ids, rotations, centres, ups, strict=True):
         p = level_from_model @ c
         yaw, pitch, roll = heading_pitch_roll_from_cam_from_enu(R @ level_from_model.T)
+        camera = rec.cameras[rec.image(name_id).camera_id]
         images.append(LevelledImage(
             name=rec.image(name_id).name,
             xy=(float(p[0]), float(p[1])),
@@ -117,6 +140,8 @@ def summarize_reconstruction(rec: pycolmap.Reconstruction, submodel_id: int, pat
             tilt_deg=float(np.degrees(np.arccos(np.clip(cam_up @ up / np.linalg.norm(cam_up), -1, 1)))),
             pitch_deg=pitch,
             roll_deg=roll,
+            camera={"model": camera.model.name, "width": int(camera.width), "height": int(camera.height),
+                    "params": [float(v) for v in camera.params]},
         ))  # fmt: skip
     return Submodel(submodel_id, path, up, level_from_model, tuple(images), rec.num_points3D(),
                     float(rec.compute_mean_reprojection_error()))  # fmt: skip
@@ -135,7 +160,7 @@ def read_submodel(model_dir: str | Path) -> Submodel:
     model_dir = Path(model_dir)
     d = read_json_object(model_dir / SUBMODEL_JSON)
     images = tuple(LevelledImage(im["name"], tuple(im["xy_level"]), im["z_level"], im["yaw_level_deg"], im["tilt_deg"],
-                                 im.get("pitch_deg"), im.get("roll_deg"))
+                                 im.get("pitch_deg"), im.get("roll_deg"), im.get("camera"))
                    for im in d["images"])  # fmt: skip
     return Submodel(d["id"], model_dir, np.array(d["up_model"]), np.array(d["level_from_model"]), images,
                     d["num_points3D"], d["mean_reprojection_error_px"])  # fmt: skip
@@ -165,4 +190,15 @@ def gravity_pitch_roll_deg(submodels: Iterable[Submodel]) -> dict[str, tuple[flo
         for im in sub.images:
             if im.pitch_deg is not None and im.roll_deg is not None:
                 out.setdefault(Path(im.name).stem, (im.pitch_deg, im.roll_deg))
+    return out
+
+
+def intrinsics_of_submodels(submodels: Iterable[Submodel]) -> dict[str, WrivaIntrinsics]:
+    """Each registered image's camera as SfM refined it (the first submodel holding it), by stem."""
+    out: dict[str, WrivaIntrinsics] = {}
+    for sub in submodels:
+        for im in sub.images:
+            k = im.intrinsics
+            if k is not None:
+                out.setdefault(Path(im.name).stem, k)
     return out

@@ -9,6 +9,10 @@ from satsfm.synthetic.ortho import OrthoLook
 from satsfm.synthetic.scene import BLOCK_PITCH_M, Sun
 
 SCENARIOS = ("campus", "two-zones", "degraded", "sparse", "large")
+HELDOUT_SEEDS = range(9001, 9011)
+"""Seeds of the held-out sites: only ``benchmarks/heldout.py`` makes them (``synthesize_site(...,
+heldout=True)``); tests, the demo and tuning use other seeds, so the figures it reports were tuned on
+nothing it measures."""
 DEFAULT_IMAGES = {"campus": 60, "two-zones": 60, "degraded": 60, "sparse": 25, "large": 320}
 
 
@@ -26,15 +30,32 @@ class SynthConfig:
     """0..4, the `degraded` scenario's severity: fraction of degraded images 0, 15, 30, 45, 60%."""
     loop_fraction: float = 1.0
     """Fraction of each loop the cameras walk, from its start (the west end of the south side)."""
+    cameras: int = 3
+    """Devices in the collection (``satsfm.synthetic.devices``): 1 is one ``width`` x ``height`` pinhole of
+    ``hfov_deg``; more draw each a resolution (a portrait among them), a field of view, distortion and a
+    principal point."""
     width: int = 640
+    """Image size and field of view of the single camera (``cameras`` 1)."""
     height: int = 480
     hfov_deg: float = 70.0
+    device_hfov_range_deg: tuple[float, float] = (50.0, 85.0)
+    """With several devices: the range of their fields of view along the longer image side."""
+    max_distortion_k1: float = 0.1
+    """With several devices: their radial distortion ``k1`` lies in +-this (``k2`` in a quarter of it)."""
+    max_principal_offset: float = 0.03
+    """With several devices: their principal points lie off the centre by up to this fraction of the size."""
+    exif_strip_fraction: float = 0.0
+    """Fraction of the images written without EXIF (no focal length to start SfM or the matcher from)."""
     camera_height_m: float = 1.6
+    camera_height_jitter_m: float = 0.3
+    """Each device is held ``camera_height_m`` +- this (uniform, drawn per device: the person carrying it)
+    above the ground, each image of it 5 cm either way about that."""
     view_angle_deg: float = 45.0
     """Cameras look this far from the walking direction towards the block they walk around."""
-    pitch_deg: float = -6.0
+    pitch_deg: float = -3.0
     heading_jitter_deg: float = 4.0
-    pitch_jitter_deg: float = 2.0
+    pitch_jitter_deg: float = 7.0
+    """Each image's pitch is ``pitch_deg`` +- this (uniform)."""
     roll_jitter_deg: float = 1.5
     lateral_jitter_m: float = 0.3
     half_extent_m: float = 150.0
@@ -71,7 +92,24 @@ class SynthConfig:
                 f"image size {self.width}x{self.height} px is outside 16..8192",
             ),  # fmt: skip
             (10.0 <= self.hfov_deg <= 150.0, f"hfov {self.hfov_deg} deg is outside 10..150"),
-            (0.3 <= self.camera_height_m <= 10.0, f"camera height {self.camera_height_m} m is outside 0.3..10"),
+            (1 <= self.cameras <= 8, f"cameras must be 1..8, got {self.cameras}"),
+            (
+                10.0 <= self.device_hfov_range_deg[0] <= self.device_hfov_range_deg[1] <= 120.0,
+                f"device field of view range {self.device_hfov_range_deg} deg is not an interval in 10..120",
+            ),  # fmt: skip
+            (0.0 <= self.max_distortion_k1 <= 0.3, f"max distortion k1 {self.max_distortion_k1} is outside 0..0.3"),
+            (
+                0.0 <= self.max_principal_offset <= 0.2,
+                f"principal offset {self.max_principal_offset} is outside 0..0.2",
+            ),
+            (0.0 <= self.exif_strip_fraction <= 1.0, f"EXIF strip fraction {self.exif_strip_fraction} is outside 0..1"),
+            (
+                self.camera_height_m - self.camera_height_jitter_m >= 0.3
+                and self.camera_height_m + self.camera_height_jitter_m <= 10.0
+                and self.camera_height_jitter_m >= 0,
+                f"camera heights {self.camera_height_m} +- {self.camera_height_jitter_m} m are outside 0.3..10",
+            ),  # fmt: skip
+            (abs(self.pitch_deg) + self.pitch_jitter_deg <= 45.0, "camera pitches must stay within +-45 deg"),
             (0.05 <= self.gsd_m <= 5.0, f"ortho GSD {self.gsd_m} m is outside 0.05..5"),
             (0.02 <= self.ground_texel_m <= 0.5, f"ground texel {self.ground_texel_m} m is outside 0.02..0.5"),
             (0.01 <= self.facade_texel_m <= 0.2, f"facade texel {self.facade_texel_m} m is outside 0.01..0.2"),
@@ -108,4 +146,5 @@ class SynthConfig:
         if "rgb_gains" in look:
             look["rgb_gains"] = tuple(look["rgb_gains"])
         names = {f.name for f in fields(cls)} - {"ortho"}
-        return cls(**{k: v for k, v in data.items() if k in names}, ortho=OrthoLook(**look))
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in names}
+        return cls(**values, ortho=OrthoLook(**look))

@@ -2,12 +2,13 @@
 
 Output::
 
-    <site>/ground/<stem>.jpg           limited-FOV ground images
+    <site>/ground/<stem>.jpg           limited-FOV ground images from several devices, with their EXIF
+                                       (``satsfm.synthetic.devices``; a fraction stripped when asked)
     <site>/maxar/<date>-synthetic.tif  the true ortho, UTM CRS, north-up
     <site>/reference/<stem>.json       WRIVA v4.2 metadata: lat/lon/alt, omega/phi/kappa (ENU, true north), intrinsics
-    <site>/site.json                   generator record: config, CRS and grid origin, buildings, doppelganger
-                                       groups, zones, and per image its zone, pose in the grid frame,
-                                       visible buildings and faces, and degradation
+    <site>/site.json                   generator record: config, CRS and grid origin, devices, buildings,
+                                       doppelganger groups, zones, and per image its device, zone, pose in the
+                                       grid frame, visible buildings and faces, degradation, whether it has EXIF
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyproj
+from PIL import Image
 from tqdm import tqdm
 
 from satsfm.errors import SatsfmError
@@ -28,18 +29,19 @@ from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, rot_z_d
 from satsfm.geo.raster import write_geotiff
 from satsfm.geo.utm import meridian_convergence_deg, utm_crs_for
 from satsfm.io.jsonfile import read_json_object, write_json
-from satsfm.io.wriva import WrivaExtrinsics, WrivaIntrinsics, WrivaMetadata, write_metadata
-from satsfm.synthetic.config import SynthConfig
+from satsfm.io.wriva import WrivaExtrinsics, WrivaMetadata, write_metadata
+from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
 from satsfm.synthetic.degrade import DEGRADED_FRACTION, KINDS, degrade
+from satsfm.synthetic.devices import draw_devices
 from satsfm.synthetic.layouts import build_layout
 from satsfm.synthetic.ortho import render_ortho
-from satsfm.synthetic.render import PinholeCamera, Renderer
+from satsfm.synthetic.render import Renderer
 from satsfm.synthetic.scene import Layout, Scene, Sun
 
 log = logging.getLogger(__name__)
 
 GROUND_SUN = Sun(azimuth_deg=145.0, elevation_deg=50.0)
-SITE_JSON_VERSION = 1
+SITE_JSON_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,8 @@ class CameraSample:
     pitch_deg: float
     roll_deg: float
     degradation: str | None
+    device: int
+    exif: bool
 
     @property
     def cam_from_grid(self) -> np.ndarray:
@@ -61,8 +65,13 @@ class CameraSample:
 
 
 def sample_cameras(conf: SynthConfig, layout: Layout) -> list[CameraSample]:
-    """Cameras spread evenly along the scenario's loops (images split by loop length), jittered."""
+    """Cameras spread evenly along the scenario's loops (images split by loop length), jittered; each
+    image taken by a device drawn uniformly, and written without EXIF with ``exif_strip_fraction``."""
     rng = np.random.default_rng([conf.seed, 10])
+    device_rng = np.random.default_rng([conf.seed, 12])
+    devices = device_rng.integers(0, conf.cameras, conf.images)
+    with_exif = device_rng.uniform(size=conf.images) >= conf.exif_strip_fraction
+    device_height = conf.camera_height_m + device_rng.uniform(-1, 1, conf.cameras) * conf.camera_height_jitter_m
     lengths = np.array([loop.length_m for loop in layout.loops])
     counts = np.floor(conf.images * lengths / lengths.sum()).astype(int)
     counts[: conf.images - counts.sum()] += 1
@@ -78,24 +87,28 @@ def sample_cameras(conf: SynthConfig, layout: Layout) -> list[CameraSample]:
         heading = walk_deg - conf.view_angle_deg + rng.uniform(-1, 1, count) * conf.heading_jitter_deg
         pitch = conf.pitch_deg + rng.uniform(-1, 1, count) * conf.pitch_jitter_deg
         roll = rng.uniform(-1, 1, count) * conf.roll_jitter_deg
-        height = conf.camera_height_m + rng.uniform(-0.05, 0.05, count)
+        height = rng.uniform(-0.05, 0.05, count)  # about the height its device is held at
         # Degradations are nested across steps: an image degraded at step s stays degraded above s.
         draw = rng.uniform(size=count)
         kind = rng.integers(0, len(KINDS), count)
         for k in range(count):
             i = len(samples)
             t = 2 * i
-            stem = f"cam01-{conf.capture_date}_{10 + t // 3600:02d}-{t // 60 % 60:02d}-{t % 60:02d}-{i:04d}"
+            device = int(devices[i])
+            stem = (f"cam{device + 1:02d}-{conf.capture_date}_{10 + t // 3600:02d}-{t // 60 % 60:02d}-{t % 60:02d}"
+                    f"-{i:04d}")  # fmt: skip
             samples.append(
                 CameraSample(
                     stem=stem,
                     loop=index,
                     zone=loop.zone,
-                    center=np.array([xy[k, 0], xy[k, 1], height[k]]),
+                    center=np.array([xy[k, 0], xy[k, 1], device_height[device] + height[k]]),
                     heading_grid_deg=float((heading[k] + 180.0) % 360.0 - 180.0),
                     pitch_deg=float(pitch[k]),
                     roll_deg=float(roll[k]),
                     degradation=KINDS[kind[k]] if draw[k] < fraction else None,
+                    device=device,
+                    exif=bool(with_exif[i]),
                 )
             )
     return samples
@@ -134,9 +147,23 @@ def load_site_record(site_dir: str | Path) -> tuple[dict, SynthConfig]:
     return record, SynthConfig.from_dict(record["config"])
 
 
-def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool = False) -> Path:
-    """Generate the site described by ``conf`` into ``out_dir`` and return ``out_dir``."""
+def ensure_site(conf: SynthConfig, out_dir: str | Path) -> Path:
+    """The site ``conf`` describes in ``out_dir``: the one there when it was made from the same config,
+    else synthesized anew (replacing it)."""
     conf = conf.validated()
+    out_dir = Path(out_dir)
+    if (out_dir / "site.json").exists() and load_site_record(out_dir)[1] == conf:
+        return out_dir
+    return synthesize_site(conf, out_dir, overwrite=True)
+
+
+def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool = False, heldout: bool = False) -> Path:
+    """Generate the site described by ``conf`` into ``out_dir`` and return ``out_dir``. A seed of
+    ``HELDOUT_SEEDS`` is refused unless ``heldout`` says the site is made to measure held-out figures."""
+    conf = conf.validated()
+    if conf.seed in HELDOUT_SEEDS and not heldout:
+        raise SatsfmError(f"seed {conf.seed} is a held-out seed ({HELDOUT_SEEDS.start}-{HELDOUT_SEEDS.stop - 1}): "
+                          "only the held-out benchmark makes those sites (--heldout)")  # fmt: skip
     out_dir = _prepare_output(Path(out_dir), overwrite)
     started = time.perf_counter()
     scene = make_scene(conf)
@@ -154,44 +181,45 @@ def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool =
     del ortho
     ortho_s = time.perf_counter() - started
 
-    camera = PinholeCamera.from_hfov(conf.width, conf.height, conf.hfov_deg)
-    intrinsics = WrivaIntrinsics(fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
-                                 width=camera.width, height=camera.height)  # fmt: skip
+    devices = draw_devices(conf)
     renderer = Renderer(scene, GROUND_SUN)
     samples = sample_cameras(conf, layout)
     images: dict[str, dict] = {}
     render_s = 0.0
     for i, cam in enumerate(tqdm(samples, desc=f"synth {conf.scenario}", unit="img", leave=False, disable=None)):
+        device = devices[cam.device]
         t0 = time.perf_counter()
-        result = renderer.render(camera, cam.cam_from_grid, cam.center)
+        result = renderer.render(device.camera, cam.cam_from_grid, cam.center)
         render_s += time.perf_counter() - t0
         rng = np.random.default_rng([conf.seed, 30, i])
         rgb = np.clip(result.rgb + rng.normal(0.0, conf.sensor_noise_sigma, result.rgb.shape), 0, 255)
         rgb = rgb.round().astype(np.uint8)
         if cam.degradation is not None:
             rgb = degrade(rgb, cam.degradation, rng)
-        ok, data = cv2.imencode(
-            ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, conf.jpeg_quality]
-        )
-        assert ok
         (out_dir / "ground").mkdir(exist_ok=True)
-        (out_dir / "ground" / f"{cam.stem}.jpg").write_bytes(data.tobytes())
+        taken = (
+            f"{conf.capture_date.replace('-', ':')} {10 + 2 * i // 3600:02d}:{2 * i // 60 % 60:02d}:{2 * i % 60:02d}"
+        )
+        exif = {"exif": device.exif(taken)} if cam.exif else {}
+        Image.fromarray(rgb).save(out_dir / "ground" / f"{cam.stem}.jpg", "JPEG", quality=conf.jpeg_quality, **exif)
 
         lon, lat = to_lonlat.transform(e0 + cam.center[0], n0 + cam.center[1])
         gamma_deg = meridian_convergence_deg(crs, lat, lon)
         # grid_from_enu turns counter-clockwise by gamma: a true azimuth a has grid azimuth a - gamma.
         cam_from_enu = cam.cam_from_grid @ rot_z_deg(gamma_deg)
-        extra = {"site": out_dir.resolve().name, "source": "cam01", "collection": conf.capture_date,
+        extra = {"site": out_dir.resolve().name, "source": f"cam{cam.device + 1:02d}", "collection": conf.capture_date,
                  "timestamp": 1741946400.0 + 2.0 * i, "calibration": "synthetic", "geolocation": "synthetic",
                  "type": "ground", "exterior": True, "interior": False}  # fmt: skip
         meta = WrivaMetadata(
             fname=f"{cam.stem}.jpg",
             extrinsics=WrivaExtrinsics.from_cam_from_enu(lat, lon, conf.ground_alt_m + cam.center[2], cam_from_enu),
-            intrinsics=intrinsics,
+            intrinsics=device.camera.intrinsics,
             extra=extra,
         )
         write_metadata(out_dir / "reference" / f"{cam.stem}.json", meta)
         images[cam.stem] = {
+            "device": cam.device,
+            "exif": cam.exif,
             "zone": cam.zone,
             "loop": cam.loop,
             "center_grid_m": [float(v) for v in cam.center],
@@ -217,6 +245,7 @@ def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool =
         "ground_alt_m": conf.ground_alt_m,
         "ortho": {"path": str(ortho_path.relative_to(out_dir)), "gsd_m": conf.gsd_m, "half_extent_m": he},
         "suns": {"ground": vars(GROUND_SUN), "ortho": vars(conf.ortho.sun)},
+        "devices": [d.to_dict() for d in devices],
         "layout": layout.to_dict(),
         "doppelganger_groups": layout.doppelganger_groups,
         "zones": {

@@ -1,9 +1,9 @@
 """A CPU ray caster for synthetic scenes: ground plane + oriented boxes, mip-mapped textures.
 
-Camera model: OpenCV pinhole with pixel centres at integer coordinates (``cx = W/2 - 0.5`` for a
-centred principal point). Rays are cast through pixel centres; ``depth`` is the z-depth along the
-optical axis. All arrays are float32 structure-of-arrays with no BLAS calls in the hot path, so one
-core renders 640x480 in a fraction of a second.
+Camera model: OpenCV intrinsics with pixel centres at integer coordinates (``cx = W/2 - 0.5`` for a
+centred principal point) and radial distortion. Rays are cast through pixel centres, undistorted;
+``depth`` is the z-depth along the optical axis. All arrays are float32 structure-of-arrays with no BLAS
+calls in the hot path, so one core renders 640x480 in a fraction of a second.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from satsfm.io.wriva import WrivaIntrinsics
 from satsfm.synthetic import textures
 from satsfm.synthetic.scene import N_FACES, Building, Scene, Sun
 
@@ -21,6 +22,7 @@ SKY_HORIZON = np.array([205, 220, 235], np.float32) / 255.0
 INSTANCE_SKY = -1
 INSTANCE_GROUND = 0
 _REMAP_COLS = 1024  # cv2.remap wants each map dimension below 32767
+_UNDISTORT_ITERATIONS = 20  # |k1| <= 0.1, |k2| <= 0.05 at a 90 deg view: under 1e-3 px off after 20
 
 
 def instance_id(building_index: int, face: int) -> int:
@@ -34,16 +36,22 @@ def building_of_instance(instance: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class PinholeCamera:
+class Camera:
+    """A camera of a synthetic collection: OpenCV intrinsics (pixel centres at integers) with Brown radial
+    distortion ``k1, k2`` (OpenCV's form: ``x_d = x (1 + k1 r^2 + k2 r^4)`` in normalised coordinates)."""
+
     width: int
     height: int
     fx: float
     fy: float
     cx: float
     cy: float
+    k1: float = 0.0
+    k2: float = 0.0
 
     @classmethod
-    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> PinholeCamera:
+    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> Camera:
+        """A pinhole with square pixels, the principal point at the centre, this horizontal field of view."""
         f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
         return cls(width, height, f, f, width / 2.0 - 0.5, height / 2.0 - 0.5)
 
@@ -51,6 +59,28 @@ class PinholeCamera:
     def camera_matrix(self) -> np.ndarray:
         """The 3x3 pinhole matrix K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def distortion(self) -> np.ndarray:
+        """OpenCV ``[k1, k2, p1, p2, k3]``."""
+        return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
+
+    @property
+    def intrinsics(self) -> WrivaIntrinsics:
+        return WrivaIntrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, self.k1, self.k2)
+
+    def pixel_rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised undistorted coordinates ``(x, y)`` (each ``(H, W)`` float32: the ray ``(x, y, 1)`` in
+        camera axes) of every pixel centre."""
+        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        x, y = (u - self.cx) / self.fx, (v - self.cy) / self.fy
+        if self.k1 or self.k2:
+            xd, yd = x, y
+            for _ in range(_UNDISTORT_ITERATIONS):  # fixed point of x = x_d / (1 + k1 r^2 + k2 r^4)
+                r2 = x * x + y * y
+                factor = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+                x, y = xd / factor, yd / factor
+        return x.astype(np.float32), y.astype(np.float32)
 
 
 @dataclass
@@ -109,6 +139,24 @@ def sample_trilinear(pyramid: list[np.ndarray], col: np.ndarray, row: np.ndarray
     return out
 
 
+class _RayBounds:
+    """Per image column the range of its pixels' normalised ``x``, per row that of ``y``: the pixels whose
+    rays may pass inside a box of normalised coordinates (the projection of a box lies inside that of its
+    corners' bounding box)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray):
+        self.height, self.width = x.shape
+        self.col_x = x.min(axis=0), x.max(axis=0)
+        self.row_y = y.min(axis=1), y.max(axis=1)
+
+    def window(self, x_min: float, x_max: float, y_min: float, y_max: float) -> tuple[int, int, int, int] | None:
+        cols = np.nonzero((self.col_x[1] >= x_min) & (self.col_x[0] <= x_max))[0]
+        rows = np.nonzero((self.row_y[1] >= y_min) & (self.row_y[0] <= y_max))[0]
+        if len(cols) == 0 or len(rows) == 0:
+            return None
+        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
 class Renderer:
     """Renders views of one :class:`Scene` lit by ``sun`` (pyramids are built once)."""
 
@@ -126,27 +174,26 @@ class Renderer:
             self._facade_pyramids[key] = build_pyramid(self.scene.facade(b, face))
         return self._facade_pyramids[key]
 
-    def render(self, camera: PinholeCamera, cam_from_world: np.ndarray, center: np.ndarray) -> RenderResult:
+    def render(self, camera: Camera, cam_from_world: np.ndarray, center: np.ndarray) -> RenderResult:
         """Render the view of a camera at ``center`` (local frame, metres) with rotation ``cam_from_world``."""
         H, W = camera.height, camera.width
         R = np.asarray(cam_from_world, np.float32)
         C = np.asarray(center, np.float32)
-        u = (np.arange(W, dtype=np.float32) - camera.cx) / camera.fx
-        v = (np.arange(H, dtype=np.float32) - camera.cy) / camera.fy
-        uu, vv = np.meshgrid(u, v)
-        # World direction of each pixel's ray with unit z in the camera: d = R^T (u, v, 1).
+        uu, vv = camera.pixel_rays()
+        # World direction of each pixel's ray with unit z in the camera: d = R^T (x, y, 1).
         dirs = [R[0, k] * uu + R[1, k] * vv + R[2, k] for k in range(3)]
+        rays = _RayBounds(uu, vv)
         depth = np.full((H, W), np.inf, np.float32)
         instance = np.full((H, W), INSTANCE_SKY, np.int32)
         down = dirs[2] < -1e-6
         depth[down] = -C[2] / dirs[2][down]
         instance[down] = INSTANCE_GROUND
         for index, b in enumerate(self.scene.layout.buildings):
-            self._intersect_box(index, b, camera, R, C, dirs, depth, instance)
+            self._intersect_box(index, b, rays, R, C, dirs, depth, instance)
         rgb = self._shade(camera, C, dirs, depth, instance)
         return RenderResult(rgb, depth, instance)
 
-    def _box_window(self, b: Building, camera: PinholeCamera, R: np.ndarray, C: np.ndarray) -> tuple | None:
+    def _box_window(self, b: Building, rays: _RayBounds, R: np.ndarray, C: np.ndarray) -> tuple | None:
         """Pixel rows/cols that can see the box, or None when it is wholly behind or outside the view."""
         foot = b.footprint_xy
         corners = np.array([[x, y, z] for x, y in foot for z in (0.0, b.height)], np.float32)
@@ -154,17 +201,12 @@ class Renderer:
         if (cam[:, 2] <= 0.05).all():
             return None
         if (cam[:, 2] <= 0.05).any():
-            return 0, camera.height, 0, camera.width
-        col = camera.fx * cam[:, 0] / cam[:, 2] + camera.cx
-        row = camera.fy * cam[:, 1] / cam[:, 2] + camera.cy
-        c0, c1 = max(0, int(np.floor(col.min()))), min(camera.width, int(np.ceil(col.max())) + 1)
-        r0, r1 = max(0, int(np.floor(row.min()))), min(camera.height, int(np.ceil(row.max())) + 1)
-        if c0 >= c1 or r0 >= r1:
-            return None
-        return r0, r1, c0, c1
+            return 0, rays.height, 0, rays.width
+        x, y = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
+        return rays.window(float(x.min()), float(x.max()), float(y.min()), float(y.max()))
 
-    def _intersect_box(self, index, b, camera, R, C, dirs, depth, instance) -> None:
-        window = self._box_window(b, camera, R, C)
+    def _intersect_box(self, index, b, rays, R, C, dirs, depth, instance) -> None:
+        window = self._box_window(b, rays, R, C)
         if window is None:
             return
         r0, r1, c0, c1 = window

@@ -1,0 +1,117 @@
+"""The scenario suite on held-out seeds, truth-free: campus, two-zones, degraded 0-4 and sparse, each with
+the generator's default several-device collection, synthesized, copied without its truth (``reference/``
+and ``site.json``), run end to end on the copy, then scored against the truth; one table of accuracy
+and time per scenario, ours against the top-1 baseline, written to ``benchmarks/results/heldout.md`` with
+the commit it measured.
+
+Run by hand (not a test), on held-out seeds (``satsfm.synthetic.config.HELDOUT_SEEDS``, which nothing
+else may use) or, for tuning, on others:
+
+    python benchmarks/heldout.py [--seed 9001] [--backend classical] [--exif-strip 0.3] [--only campus]
+                                 [--keep DIR] [--results benchmarks/results/heldout.md [--append]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from satsfm.crossview.pipeline import CrossviewConfig
+from satsfm.evaluation.summaries import evaluate
+from satsfm.run import RunConfig, run
+from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
+from satsfm.synthetic.generate import synthesize_site
+
+SCENARIOS = [("campus", 0), ("two-zones", 0), *(("degraded", step) for step in range(5)), ("sparse", 0)]
+COLUMNS = {
+    "scenario": "scenario", "images": "images", "sfm_registered": "SfM registered", "submodels": "submodels",
+    "top1_within_5m": "top-1 within 5 m", "final_within_5m": "final within 5 m", "p90_m": "P90 m",
+    "baseline_p90_m": "baseline P90 m", "faildet_median_m": "+Fail.Det. median m",
+    "faildet_median_deg": "+Fail.Det. median deg", "faildet_images": "+Fail.Det. images",
+    "scale_aligned": "scale", "wall_s": "time s",
+}  # fmt: skip
+
+
+def blind_copy(site: Path, out: Path) -> Path:
+    """The site as a real test site ships it: its images and rasters, no ``reference/``, no ``site.json``."""
+    out.mkdir(parents=True)
+    for folder in ("ground", "maxar"):
+        shutil.copytree(site / folder, out / folder)
+    return out
+
+
+def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, exif_strip: float) -> dict:
+    name = scenario if scenario != "degraded" else f"degraded-{step}"
+    conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip)
+    truth = synthesize_site(conf, work / name / "truth" / name, heldout=seed in HELDOUT_SEEDS)
+    blind = blind_copy(truth, work / name / "blind" / name)
+    out = work / name / "run"
+    t0 = time.perf_counter()
+    run(blind, out, RunConfig(crossview=CrossviewConfig(backend=backend)))
+    wall_s = time.perf_counter() - t0
+    ev = evaluate(out, truth)
+    return {
+        "scenario": name, "images": ev["images"]["input"], "sfm_registered": ev["images"]["sfm_registered"],
+        "submodels": ev["submodels"]["sfm"], "top1_within_5m": ev["fraction_within_5m_ours"],
+        "final_within_5m": ev["fraction_within_5m"], "p90_m": ev["p90_error_m"],
+        "baseline_p90_m": ev["baseline"]["p90_error_m"], "faildet_median_m": ev["median_error_m"]["faildet"],
+        "faildet_median_deg": ev["median_heading_error_deg"]["faildet"], "faildet_images": ev["images"]["faildet"],
+        "scale_aligned": ev["scale"]["aligned"], "wall_s": round(wall_s, 1),
+    }  # fmt: skip
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| " + " | ".join(COLUMNS.values()) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        cells = []
+        for key in COLUMNS:
+            v = r[key]
+            cells.append("-" if v is None else f"{v:.3f}" if key == "scale_aligned" else f"{v:.2f}"
+                         if isinstance(v, float) else str(v))  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seed", type=int, default=HELDOUT_SEEDS[0], help="the sites' seed (default the first held-out)"
+    )
+    parser.add_argument("--backend", default="classical")
+    parser.add_argument("--exif-strip", type=float, default=0.0, help="fraction of images without EXIF")
+    parser.add_argument("--only", nargs="*", help="scenario names to run (e.g. campus degraded-4)")
+    parser.add_argument("--keep", type=Path, help="keep the sites and runs in this folder")
+    parser.add_argument("--results", type=Path, help="write the table here (markdown)")
+    parser.add_argument("--append", action="store_true", help="append to --results instead of replacing it")
+    args = parser.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                           text=True).stdout.strip()  # fmt: skip
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.keep or Path(tmp)
+        for scenario, step in SCENARIOS:
+            name = scenario if scenario != "degraded" else f"degraded-{step}"
+            if args.only and name not in args.only:
+                continue
+            rows.append(run_scenario(scenario, step, args.seed, work, args.backend, args.exif_strip))
+            print(json.dumps(rows[-1]), flush=True)
+    kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
+    header = (f"Scenario suite, {kind} seed {args.seed}, backend {args.backend}, truth-free (reference/ and site.json "
+              f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images; commit {commit}"
+              f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
+    text = header + "\n\n" + table(rows) + "\n"
+    print(text)
+    if args.results:
+        args.results.parent.mkdir(parents=True, exist_ok=True)
+        before = args.results.read_text() + "\n" if args.append and args.results.exists() else ""
+        args.results.write_text(before + text)
+
+
+if __name__ == "__main__":
+    main()

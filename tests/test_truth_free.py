@@ -1,0 +1,30 @@
+"""Inference never reads the truth: a site run with and without its ``reference/`` and ``site.json`` gives
+the same bytes (classical backend, both passes of ``satsfm run``)."""
+
+import shutil
+
+from satsfm.cli import main
+
+
+def _outputs(run_dir):
+    """Every inference output of a run folder, by path relative to it."""
+    files = [run_dir / "crossview" / "hypotheses.json", *sorted((run_dir / "aligned" / "model").iterdir())]
+    for folder in ("crossview/submission", "submission", "baseline/submission"):
+        files += sorted((run_dir / folder).rglob("*.json"))
+    return {str(f.relative_to(run_dir)): f.read_bytes() for f in files}
+
+
+def test_inference_outputs_are_the_same_without_the_truth(campus_walk, tmp_path):
+    with_truth = tmp_path / "with" / campus_walk.name
+    without = tmp_path / "without" / campus_walk.name
+    shutil.copytree(campus_walk, with_truth)
+    shutil.copytree(campus_walk, without)
+    shutil.rmtree(without / "reference")
+    (without / "site.json").unlink()
+    for site in (with_truth, without):
+        assert main(["run", str(site), "--out", str(site.parent / "run"), "--top-k", "2"]) == 0
+    a, b = _outputs(with_truth.parent / "run"), _outputs(without.parent / "run")
+    assert sorted(a) == sorted(b) and len(a) > 3 * 14
+    assert [name for name in a if a[name] != b[name]] == []
+    assert (with_truth.parent / "run" / "eval" / "summaries.json").exists()  # scored where the truth is
+    assert not (without.parent / "run" / "eval").exists()
