@@ -132,22 +132,26 @@ def test_two_zones_have_no_visual_overlap(two_zones_site):
 
 @pytest.mark.slow
 def test_colmap_reconstructs_a_40_image_campus_path(tmp_path):
-    """Real COLMAP on half the campus loop (no doppelganger pair in view): >= 95% registered, <= 0.10 m."""
+    """Real COLMAP on half the campus loop (no doppelganger pair in view), the three devices' cameras as the
+    reference states them: >= 95% registered, <= 0.10 m."""
     import pycolmap
 
     site = synthesize_site(SynthConfig(scenario="campus", n_images=40, loop_fraction=0.45, seed=0), tmp_path / "site")
     record, _ = load_site_record(site)
-    # the camera as the reference JSON states it, turned into COLMAP's pixel convention by satsfm
-    spec = CameraSpec.from_wriva(read_metadata(next((site / "reference").glob("*.json"))).intrinsics)
     pycolmap.logging.minloglevel = 2
     db = tmp_path / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = spec.model
-    reader.camera_params = ",".join(map(str, spec.params))
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = 2
-    pycolmap.extract_features(db, site / "ground", camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                              extraction_options=extraction, device=pycolmap.Device.cpu)  # fmt: skip
+    for device in range(len(record["devices"])):
+        # each device's camera as the reference JSON states it, turned into COLMAP's pixel convention by satsfm
+        names = sorted(f"{s}.jpg" for s, im in record["images"].items() if im["device"] == device)
+        spec = CameraSpec.from_wriva(read_metadata(site / "reference" / f"{names[0][:-4]}.json").intrinsics)
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = spec.model
+        reader.camera_params = ",".join(map(str, spec.params))
+        pycolmap.extract_features(db, site / "ground", image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=reader, extraction_options=extraction,
+                                  device=pycolmap.Device.cpu)  # fmt: skip
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.max_num_trials = 1000
     pycolmap.match_exhaustive(db, verification_options=verification, device=pycolmap.Device.cpu)

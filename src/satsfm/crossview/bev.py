@@ -163,17 +163,7 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     above a facade in a column). ``texture``: ``ground_texture`` of the image, when the caller has it.
     Returns bool (H, W).
 
-    Measured in the coarse BEV (1 m cells out to 40 m, where the matcher uses it) against the renderer's
-    ground, at the true pitch and roll, precision / recall of the ground cells over three 40-image
-    synthetic sites (demo, campus seed 4, degraded step 4): colour alone in 16 bins 0.67 / 0.55, 0.78 /
-    0.52, 0.64 / 0.57; in 32 bins 0.77 / 0.89, 0.87 / 0.81, 0.73 / 0.70; with the texture too 0.86 / 0.97,
-    0.87 / 0.91, 0.82 / 0.87. Tried, on those BEV figures: colour models pooled over all of a site's
-    views (demo 0.56 / 0.68 at equal weight), a smoothness term on the boundary (a Viterbi pass over the
-    columns: both within +0.02 of these), an image-edge term there (colour only: precision up to 0.06
-    higher, recall as much lower), the texture as a per-image histogram likelihood like the colours
-    (recall 0.58-0.67); on the matcher without SfM (``classical``'s six sites, top-1 / best of
-    the top 5 within 5 m of 240): texture weight 1.5 at threshold 0.8 146 / 183 against 151 / 183, a
-    ground bias of 0.5 143 / 170 against 145 / 172 (with three pitches about the vanishing point's).
+    Measurements: docs/experiments.md.
     """
     h, w = image_bgr.shape[:2]
     scale = work_width / w

@@ -1,80 +1,31 @@
 """The ``classical`` backend: training-free ground-to-satellite matching by masked NCC of a BEV.
 
-Per image (crossview_methods.md sections 2d and 6.3):
+Per image (crossview_methods.md sections 2d and 6.3; what was tried and measured: docs/experiments.md):
 
-1. BEV: inverse perspective mapping of a feature image onto the ground plane (intrinsics, camera
-   height, pitch and roll from SfM gravity when known, else from the vertical vanishing point
-   (``satsfm.crossview.vanishing``) where the facades show one, else each of a few candidate pitches;
-   without SfM, top-1 / best of the top 5 within 5 m on the six sites below: 63 / 77 of 240 with the
-   vanishing point, 14 / 23 with the candidate pitches alone), masked
-   to the cells inside the image, within range and on pixels that look like ground (``bev.ground_mask``:
-   colour and the texture's foreshortening; in the columns where SfM saw facades meet the ground, below
-   them instead: ``satsfm.sfm.ground``). The texture cue and finer colour bins (32 levels, was 16) took
-   the six sites' top-1 / best of the top 5 within 5 m from 182 / 211 to 190 / 218 of 240 with SfM, from
-   79 / 101 to 145 / 172 without; with the vanishing point's pitch also tried 0.5 and 1 deg either side
-   (``vanishing_pitch_offsets_deg``) 151 / 183 (1 deg either side alone: 119 / 152).
-   The feature is the excess-green index by default (vegetation against paving, roads and roofs: it
-   keeps its contrast across the sun and colour change between ground photo and ortho, where gray
-   levels do not), or gray levels. A second channel is its high-pass (less a Gaussian blur of
-   ``highpass_sigma_m``, 2.5 m; in the BEV normalised over the mask): the layout of lawns and paths
-   repeats from block to block, the texture on it does not. The score is the mean of the two channels'
-   NCCs. The BEV reaches 40 m ahead: farther ground is coarse in the image but holds what tells one
-   block from the next. Measured with SfM gravity and ground rows, top-1 within 5 m / best of the top 5
-   within 5 m: on four 40-image sites (campus seeds 0-2, degraded step 4) out to 30 m, 69 / 101 of 160
-   with the feature alone, 77 / 108 with its high-pass too (71 / 105 with the high-pass alone; on the
-   demo site sigma 2-3 m alike, 1 and 5 m worse); on six (campus seeds 0-4, degraded step 4) with both
-   channels, out to 30 m 108 / 146 of 240, 35 m 126 / 155, 40 m 131 / 160, 45 m 126 / 149. Time per
-   image on one core against a 420 m area with SfM's pitch (``benchmarks/crossview_bench.py``, FFTs by
-   ``ducc0``, pinned to one core), a view matched on its ground alone: 1.23-1.44 s (1.92-2.28 s with SfM's
-   pitch offsets at every heading; this machine's speed drifts 10-30%, so only interleaved runs compare;
-   with ``scipy.fft`` 5-15% slower); 3.03 s without SfM, five pitches about the vanishing point's.
-2. For each heading of a sweep, the BEV is turned north-up into a template (camera at its centre) and
-   each channel is correlated with the satellite's over all translations by FFT (masked NCC, Padfield
-   2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t) /
-   sqrt(((S^2 * M)(t) - (S * M)(t)^2 / n) sum M T^2)``. The satellite's spectra are cached per raster
-   and resolution, and per quarter turn: headings 90 deg apart share one template and its spectra, the
-   satellite turned the other way (exact, the hypotheses within 1e-6 m and deg; 15-17% off the time per
-   image in ``benchmarks/crossview_bench.py --gravity``, 12% on the demo site's first 12 views). Not
-   kept, for what they lost on the six sites below (top-1 / best of the top 5 within 5 m, 190 / 218 of
-   240 at the time): the denominator's local sums at half resolution (2x2 blocks; 36% off a coarse
-   correlation) 187 / 209, for the ground map's channel alone 186 / 213; a coarse resolution of 1.25 m
-   160 / 174, 1.5 m 130 / 145; the SfM pitch +-0.25 deg in the coarse sweep instead of -0.5, 0, 0.5
-   179 / 204, +-0.4 deg 138 / 162.
-3. Coarse retrieval: the sweep at a reduced resolution over the whole raster, each 70 m cell ranked by
+1. BEV: the image, undistorted, is warped onto the ground plane (inverse perspective mapping) with its
+   camera, the camera height prior ``camera_height_m`` and the pitch and roll of SfM's gravity when
+   known, else of the vertical vanishing point (``satsfm.crossview.vanishing``), else each of
+   ``pitch_candidates_deg``; an image with no camera is tried with each of ``fov_search_hfov_deg``. It is
+   masked to the cells inside the image, within ``near_m`` .. ``far_m`` and on pixels that look like
+   ground (``bev.ground_mask``: colour and the texture's foreshortening; in the columns where SfM saw
+   facades meet the ground, below them: ``satsfm.sfm.ground``). Two channels are correlated: a feature
+   (the excess-green index, which keeps its contrast across the sun and colour change between photo and
+   ortho, or gray levels) and its high-pass (less a Gaussian of ``highpass_sigma_m``: the texture, where
+   the layout of lawns and paths repeats from block to block).
+2. For each heading of a sweep, the BEV turned north-up is a template with the camera at its centre,
+   and each channel is correlated with the satellite's over all translations by FFT (masked NCC,
+   Padfield 2012): with the template normalised inside mask ``M`` (``sum M T = 0``), ``NCC(t) = (S * MT)(t)
+   / sqrt(((S^2 * M)(t) - (S * M)(t)^2 / n) sum M T^2)``; the score is the channels' mean. Headings 90 deg
+   apart share one template, correlated exactly with the satellite turned the other way.
+3. Coarse retrieval: the sweep at ``coarse_resolution_m`` over every raster, each 70 m cell ranked by
    its best NCC; the top-K cells with distinct peaks go on.
-4. Fine: in each retrieved cell, at full resolution, the heading around the coarse one, then the pitch,
+4. Fine: in each retrieved cell at full resolution, the heading about the coarse one, then the pitch,
    then a finer heading step, and a parabola through the peak's neighbours for the sub-pixel position.
-   (Screening the 20 best coarse cells by a full-resolution heading sweep and refining the top-K of
-   those raised the six sites' top-1 / best of the top 5 within 5 m to 134 / 171 of 240, for 2.03 s
-   per image, but fed the consensus coherent look-alikes at the lower ranks: end to end, degraded step
-   4 went from 82.5% to 30% of its images within 5 m, the demo's +Robust median from 0.17 to 0.23 m.
-   Not kept.)
-5. The ground map (``localize_all``, a site's images together). A view of a facade close by sees a strip
-   of ground that fits along many buildings: on the six sites below, with under 200 m^2 of ground in the
-   coarse BEV the top-1 was within 5 m for 13 of 75 views, with 300 m^2 or more for 101 of 124. So the
-   views under ``ground_map_below_m2`` (300 m^2) wait; the others, matched as above, teach the site's
-   ground map at their top-1 poses (``satsfm.crossview.groundmap``: which satellite pixels, and which
-   colours, lie under the ground they see, which under the first metres behind their facades); then, if
-   at least ``ground_map_min_images`` (5) taught, each waiting view is matched with a third channel, its
-   free space (1 on its ground, 0 on the ``building_depth_m``, 4 m, behind the facades that cut it off:
-   ``bev.behind_facades``) against the map's ``P(ground)``, counting as ``occupancy_weight`` (1) channels
-   in the mean. Top-1 / best of the top 5 within 5 m on the six sites: with SfM 131 / 160 -> 166 / 201 of
-   240 with the colours alone (the waiting views 30 / 47 -> 65 / 88 of 116; demo 55% / 65% -> 77.5% /
-   85%), -> 182 / 211 with the pixels' sightings too (demo 82.5% / 90%; ``groundmap``); without SfM (the
-   vanishing point's pitch, no ground rows) 63 / 77 -> 73 / 99 -> 79 / 101. Tried: a building depth of 6 m 161 / 204;
-   waiting below 400 m^2 168 / 199, below 200 m^2 149 / 187; teaching only from top-1s of confidence >=
-   0.05 (97% of those within 5 m, against 81% of all) 165 / 203, without SfM 72 / 91: a wrong top-1 is
-   mostly a look-alike, whose ground and buildings lie on ground and buildings too; a second round (the
-   waiting views teaching too, then matched again) on four sites 109 / 124 of 160 against 108 / 125; each
-   cell's colour from its nearest pixel instead of bilinear (a quarter of the memory) 164 / 201, without
-   SfM 78 / 102, but one more demo view lost end to end and the campus-walk test's 5 of 5 became 4; the
-   free space correlated once per heading, at the middle pitch, instead of at each pitch (a waiting view
-   3.0 -> 2.0 s) 163 / 200, but the demo's top-1 75% and its P90 5.91 m against the baseline's 5.75, and
-   the campus-walk test failed. With every view matched with the channel (a first pass over all to teach
-   the map), weight 2 was no better on four sites, the excess-green index as ``P(ground)`` lost (demo
-   47.5% / 52.5%), and the buildings' true footprints as the map gave the demo 70% / 92.5% (the taught
-   map 77.5% / 82.5%). The colours' rarity over the whole raster, as a map needing no teaching, found
-   half the roofs at 4% false ground.
+5. The ground map (``localize_all``): views with under ``ground_map_below_m2`` of ground in view (a
+   facade close by: their strip of ground fits along many buildings) wait; the others teach the site's
+   ground map at their top-1 poses (``satsfm.crossview.groundmap``); then each waiting view is matched
+   with a third channel too, its free space (1 on its ground, 0 on the ``building_depth_m`` behind the
+   facades that cut it off, ``bev.behind_facades``) against the map's ``P(ground)``.
 
 Score: the peak NCC. Confidence of the top-1: how far it stands above the best peak elsewhere,
 ``(peak - runner_up) / peak``, clipped to [0, 1].
@@ -395,28 +346,20 @@ class ClassicalBackend:
                  highpass_sigma_m: float | None = 2.5, vanishing_point: bool = True, ground_map: bool = True,
                  ground_map_below_m2: float = 300.0, ground_map_min_images: int = 5,
                  building_depth_m: float = 4.0, occupancy_weight: float = 1.0) -> None:  # fmt: skip
-        """``seed``: the vanishing point's RANSAC (a generator seeded anew for each image);
-        ``vanishing_point=False`` searches the candidate pitches wherever SfM gives no gravity.
-        ``feature``: what is correlated, ``exg`` (excess green) or ``gray``, and with ``highpass_sigma_m``
-        (``None``: off) its high-pass as a second channel (module docstring). The far ground shifts with
-        the pitch (0.5 deg moves the 40 m row by 7-11 m), so the coarse sweep tries the SfM pitch plus each of
-        ``gravity_pitch_offsets_deg`` and the fine stage the coarse pitch plus each of
-        ``refine_pitch_offsets_deg``. (The SfM pitch alone in the coarse sweep, a third of its time, gave
-        the same 131 / 160 on the six sites of the module docstring, but 7 / 10 against 12 / 16 on
-        degraded step 4, whose SfM is the poorest.) A vanishing point's pitch is rougher (90th
-        percentile 0.7-2.2 deg off), so the coarse sweep tries it plus each of the wider
-        ``vanishing_pitch_offsets_deg``. SfM's pitch is tried at every heading step, its offsets at every
-        ``gravity_offset_heading_stride``-th only: at 3, 120 coarse correlations instead of 216, and on the
-        six sites of the module docstring top-1 / best of the top 5 within 5 m 194 / 219 of 240 against 190 /
-        218 at every heading (every 2nd 195 / 216, every 6th 191 / 209: degraded step 4 19 / 20 against 22
-        / 27; the SfM pitch alone 188 / 206, degraded step 4 17 / 18). The vanishing point's offsets keep
-        every heading: at every 2nd its 151 / 183 fell to 136 / 159.
-        ``ground_map``: in ``localize_all``, views whose BEV holds less than ``ground_map_below_m2`` of ground
-        wait until the others have taught the site's ground map (``satsfm.crossview.groundmap``; at least
-        ``ground_map_min_images`` of them, else the waiting views are matched alone), then are matched with
-        their free space too: ground up to the
-        facades, ``building_depth_m`` of building behind them, correlated with the map and weighted as
-        ``occupancy_weight`` channels (module docstring)."""
+        """Settings (the module docstring says where each acts). ``camera_height_m``: the height the
+        cameras are taken to be held at, a prior (handheld photos: about 1.3-1.9 m), not an estimate.
+        ``seed``: the vanishing point's RANSAC (a generator seeded anew for each image);
+        ``vanishing_point=False`` searches ``pitch_candidates_deg`` wherever SfM gives no gravity.
+        ``feature``: ``exg`` (excess green) or ``gray``, with its high-pass as a second channel unless
+        ``highpass_sigma_m`` is ``None``. The coarse sweep tries SfM's pitch at every ``heading_step_deg``
+        and each of ``gravity_pitch_offsets_deg`` about it at every ``gravity_offset_heading_stride``-th
+        heading; a vanishing point's pitch with each of ``vanishing_pitch_offsets_deg`` at every heading;
+        the fine stage the coarse pitch with each of ``refine_pitch_offsets_deg`` within
+        ``fine_radius_m``. Coarse peaks closer than ``min_peak_separation_m`` are one place. ``ground_map``:
+        views with less than ``ground_map_below_m2`` of ground in view wait for the site's ground map,
+        taught by at least ``ground_map_min_images`` others (else they are matched alone), and are then
+        matched with their free space too, ``building_depth_m`` of building behind their facades,
+        weighted as ``occupancy_weight`` channels."""
         if feature not in FEATURES:
             raise SatsfmError(f"classical backend: unknown feature {feature!r} (expected one of {', '.join(FEATURES)})")
         self.feature, self.highpass_sigma_m = feature, highpass_sigma_m

@@ -10,15 +10,9 @@ colour's probability counting as ``colour_weight`` more, ``(n_ground + w P(groun
 (n_ground + n_building + w)``: where the views looked, what they saw; elsewhere, the colour. That map is
 what the matcher correlates the free space of views with little ground against (``classical``).
 
-Top-1 / best of the top 5 within 5 m on the six sites of ``classical``, with SfM: the colours alone 166 /
-201 of 240, with the sightings at ``w`` = 1 177 / 209, at ``w`` = 3 182 / 211; without SfM 73 / 99, 76 /
-97, 79 / 101. On the campus-walk test, whose teachers are right for only 4 of 9 views, ``w`` = 1 lost a
-view that the colours alone found; 3 did not.
-
 Colours are Lab, quantised to ``bins`` levels per axis, of the raster lightly blurred (its sensor noise
-would spread one roof over many bins); a colour neither class has seen is 0.5. (On four sites 8 and 24
-levels were worse than 16: top-1 within 5 m 98 and 101 of 160 against 108; so was a 2 px blur of the
-map, 105.)
+would spread one roof over many bins); a colour neither class has seen is 0.5. Measurements:
+docs/experiments.md.
 """
 
 from __future__ import annotations

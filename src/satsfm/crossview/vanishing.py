@@ -8,9 +8,8 @@ normals' cross product) finds the direction most of the segments' length agrees 
 ``max_error_deg`` of each plane, and the inliers' length-weighted least squares refines it (the normals'
 smallest singular vector).
 
-On the demo's 40 campus views (LSD segments of 25 px and more within 25 deg of the image vertical):
-found in 39, pitch error 0.20 deg median and 1.07 deg at the 90th percentile, roll 0.12 deg median.
-Segments are taken as straight in a pinhole image: lens distortion is not removed first.
+Segments are taken as straight: the caller removes lens distortion first. Measurements:
+docs/experiments.md.
 """
 
 from __future__ import annotations

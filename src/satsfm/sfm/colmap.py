@@ -233,10 +233,7 @@ def incremental_mapping(
     options.random_seed = options.mapper.random_seed = options.triangulation.random_seed = conf.seed
     options.multiple_models = True
     options.min_model_size = conf.min_model_size
-    # Nearly disjoint submodels (COLMAP requires > 0). Tried: 20, with models sharing >= 3 images joined
-    # (commit dafdd8c): two-zones (120 images) zone 1 in 30 + 25 images instead of 26 + 24 + 6, but on
-    # degraded-4 a second model grew into one folded 18-image model whose up tilted 1 deg, and the
-    # cross-view stage lost to it: final within 5 m 85% -> 57.5%. Reverted.
+    # nearly disjoint submodels (COLMAP requires > 0; joining more overlap: docs/experiments.md)
     options.max_model_overlap = 1
     options.mapper.init_min_num_inliers = conf.init_min_num_inliers
     options.mapper.init_min_tri_angle = conf.init_min_tri_angle_deg

@@ -17,11 +17,7 @@ Given pose priors (the cross-view stage's top-1 hypotheses), in two steps:
      Identical facades on different buildings (turned to face another way) match as if seen from the
      same side: their relative yaw is near 0 where the poses say about 180 deg.
 
-Every cut is recorded with its reason and numbers. Campus, 60 views (the full loop, each look-alike
-seen from both sides) with the cross-view top-1s of a run whose SfM had glued them (21 of 60 wrong
-by > 10 m or 30 deg): 4 wrong after the vote; 162 of the 177 look-alike pairs cut and 21 of 311 true
-ones; SfM then maps the loop as one model whose up is within 0.1 deg (2 views folded onto their twins)
-where unpruned it glued both halves.
+Every cut is recorded with its reason and numbers. Measurements: docs/experiments.md.
 """
 
 from __future__ import annotations
@@ -37,10 +33,8 @@ from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import Pair, PosePrior
 
 SELF_VOTES = 2
-"""Votes of an image's own prior. At 1 the campus 60-view loop above kept 5 wrong priors and mapped in
-two halves; at 3, 38 true pairs were cut against 29. An image whose prior no neighbour backs (and that
-three votes do not place elsewhere) keeps its pairs: a 14-view walk with 30% simulated outliers, its
-last views with 3-4 neighbours, lost 3 views to SfM otherwise."""
+"""Votes of an image's own prior; one that no neighbour backs (and that three votes do not place
+elsewhere) keeps its pairs."""
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,7 @@ and a point counts as standing above it when it lies more than ``above_fraction`
 up to the cameras (about 0.5 m for a camera 1.6 m up). Points seen by fewer than ``min_track_length``
 images are left out (a lone mistriangulated point would cut a column's ground).
 
-Measured on the 40-image demo site against the renderer's ground, these bounds (colour elsewhere)
-against the colour-only mask: pixel precision median 0.991 (10th percentile 0.98) against 0.978
-(0.872), recall 0.984 (0.918) against 0.886 (0.702).
+Measurements: docs/experiments.md.
 """
 
 from __future__ import annotations
