@@ -16,15 +16,16 @@ import time
 import numpy as np
 
 from satsfm.alignment.split import align_with_splits
-from satsfm.consensus.kde import Hypotheses, Similarity2d
+from satsfm.consensus.kde import Hypotheses
 from satsfm.geo.angles import wrap_deg
+from satsfm.geo.similarity import Similarity
 
 
 def simulated_submodel(rng: np.random.Generator, n: int, k: int):
     s = np.linspace(0, 1, n)
     q = np.stack([12 * np.cos(2 * np.pi * s), 9 * np.sin(2 * np.pi * s)], -1) + rng.normal(0, 0.05, (n, 2))
     yaw = rng.uniform(-180, 180, n)
-    truth = Similarity2d(rng.uniform(0.5, 5), rng.uniform(-180, 180), rng.uniform(-500, 500, 2))
+    truth = Similarity.from_yaw(rng.uniform(0.5, 5), rng.uniform(-180, 180), rng.uniform(-500, 500, 2))
     true_p, true_h = truth.apply(q), truth.heading_deg(yaw)
     en = rng.uniform(-200, 200, (n, k, 2)) + truth.translation
     hd = rng.uniform(-180, 180, (n, k))

@@ -110,3 +110,13 @@ def one_camera_walk(tmp_path_factory):
     conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11, cameras=1,
                        pitch_deg=-6.0, pitch_jitter_deg=2.0, camera_height_jitter_m=0.0)  # fmt: skip
     return synthesize_site(conf, tmp_path_factory.mktemp("walk") / "synth-campus-walk-one-camera")
+
+
+@pytest.fixture(scope="session")
+def walk_run(campus_walk, tmp_path_factory):
+    """``sfm.run`` on the campus walk (8 retrieval neighbours), once for every test that needs it: result and
+    run folder."""
+    from satsfm import sfm
+
+    out = tmp_path_factory.mktemp("walk-run")
+    return sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8)), out

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from satsfm.alignment.split import AlignConfig, align_with_splits
-from satsfm.consensus.kde import ConsensusConfig, Hypotheses, Similarity2d
+from satsfm.consensus.kde import ConsensusConfig, Hypotheses
 from satsfm.geo.angles import wrap_deg
+from satsfm.geo.similarity import Similarity
 
-TRUTH = Similarity2d(scale=2.0, yaw_deg=30.0, translation=np.array([50.0, 20.0]))
+TRUTH = Similarity.from_yaw(2.0, 30.0, np.array([50.0, 20.0]))
 
 
 def _scene(rng, n, offset):
@@ -76,7 +77,7 @@ def test_a_split_part_that_agrees_only_at_another_scale_keeps_its_parents_simila
     en = true_p[:, None, :] + rng.normal(0, 1.0, (50, 1, 2))
     hd = true_h[:, None] + rng.normal(0, 2.0, (50, 1))
     odd = np.arange(38, 50)
-    elsewhere = Similarity2d(TRUTH.scale / 3, TRUTH.yaw_deg, np.array([-120.0, 90.0]))
+    elsewhere = Similarity.from_yaw(TRUTH.scale / 3, TRUTH.yaw_deg, np.array([-120.0, 90.0]))
     en[odd, 0] = elsewhere.apply(q[odd]) + rng.normal(0, 1.0, (12, 2))
     for ratio, inherited in ((1.1, True), (4.0, False)):
         parts = align_with_splits(q, yaw, Hypotheses(en, wrap_deg(hd)), AlignConfig(max_part_scale_ratio=ratio))

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from satsfm.alignment.pipeline import robust_sim3_to_xy
-from satsfm.consensus.kde import ConsensusConfig, Hypotheses, Similarity2d, consensus, rot_cw
+from satsfm.alignment.baseline import robust_sim3_to_xy
+from satsfm.consensus.kde import ConsensusConfig, Hypotheses, consensus
 from satsfm.geo.angles import wrap_deg
-from satsfm.geo.similarity import fit_similarity
+from satsfm.geo.similarity import Similarity, fit_similarity
 
-TRUTH = Similarity2d(scale=3.7, yaw_deg=63.0, translation=np.array([120.0, -40.0]))
+TRUTH = Similarity.from_yaw(3.7, 63.0, np.array([120.0, -40.0]))
 
 
 def _walk(n: int, rng: np.random.Generator, straight: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -147,8 +147,14 @@ def test_degenerate_input_gives_a_flagged_result(case):
     assert len(result.inlier_hypothesis) == len(q)
 
 
-def test_rot_cw_turns_north_to_east():
-    assert np.allclose(rot_cw(90.0) @ [0.0, 1.0], [1.0, 0.0])
+def test_a_yaw_turns_north_to_east_and_composes_and_inverts():
+    turn = Similarity.from_yaw(1.0, 90.0, np.zeros(2))
+    assert np.allclose(turn.apply([0.0, 1.0]), [1.0, 0.0]) and turn.heading_deg(0.0) == 90.0
+    both = TRUTH @ turn
+    assert both.yaw_deg == pytest.approx(153.0) and both.scale == pytest.approx(3.7)
+    points = np.array([[1.0, 2.0], [-3.0, 0.5]])
+    assert np.allclose(both.inverse().apply(both.apply(points)), points)
+    assert np.allclose(both.apply(points), TRUTH.apply(turn.apply(points)))
     assert consensus.__doc__ and ConsensusConfig().inlier_delta_m == 10.0
 
 

@@ -1,12 +1,10 @@
-"""Synthetic sites and ground-truth helpers for the SfM tests."""
+"""Ground-truth helpers for the SfM tests."""
 
 from pathlib import Path
 
 import numpy as np
 import pycolmap
-import pytest
 
-from satsfm import sfm
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.geo.similarity import fit_similarity
 from satsfm.sfm.submodel import Submodel
@@ -32,10 +30,3 @@ def centre_errors(submodel: Submodel, record: dict) -> tuple[np.ndarray, float, 
     true_up = (u @ vt).T @ np.array([0.0, 0.0, 1.0])
     up_error_deg = float(np.degrees(np.arccos(np.clip(submodel.up_model @ true_up, -1.0, 1.0))))
     return errors, up_error_deg, sim.scale
-
-
-@pytest.fixture(scope="session")
-def walk_run(campus_walk, tmp_path_factory):
-    """``sfm.run`` on the campus walk (8 retrieval neighbours), once for every SfM test: result and run folder."""
-    out = tmp_path_factory.mktemp("walk-run")
-    return sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8)), out

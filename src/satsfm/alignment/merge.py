@@ -2,7 +2,9 @@
 
 Each part brings its images, moved by its similarity ``enu = s R x + t``, with their cameras (new ids),
 and the 3-D points whose whole track lies in the part (a point seen across a split is left out: its
-two halves disagree about where it is). Point errors are recomputed at the end.
+two halves disagree about where it is). An image two overlapping submodels hold is taken once, from the
+first part that places it (as the submission takes its pose); the later part's points that it sees are
+left out. Point errors are recomputed at the end.
 """
 
 from __future__ import annotations
@@ -31,16 +33,19 @@ class PlacedPart:
 
 
 def merge_parts(parts: Sequence[PlacedPart]) -> pycolmap.Reconstruction:
+    """One model in ENU of every part (module docstring), each image once."""
     merged = pycolmap.Reconstruction()
     next_camera, next_image = 1, 1
+    taken: set[str] = set()
     for part in parts:
         rec = part.rec
         camera_ids: dict[int, int] = {}
         image_ids: dict[int, int] = {}
         for image_id in sorted(rec.reg_image_ids()):
             image = rec.image(image_id)
-            if image.name not in part.names:
+            if image.name not in part.names or image.name in taken:
                 continue
+            taken.add(image.name)
             if image.camera_id not in camera_ids:
                 camera = pycolmap.Camera(rec.cameras[image.camera_id].todict())
                 camera.camera_id = next_camera

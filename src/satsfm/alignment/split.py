@@ -23,10 +23,10 @@ from satsfm.consensus.kde import (
     ConsensusConfig,
     ConsensusResult,
     Hypotheses,
-    Similarity2d,
     consensus,
     hypothesis_residuals_m,
 )
+from satsfm.geo.similarity import Similarity
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class AlignedPart:
     path: str
     """Where the part came from: ``"0"`` is the whole submodel, ``"0.1"`` the outliers split off it."""
     images: np.ndarray
-    similarity: Similarity2d | None
+    similarity: Similarity | None
     confidence: float
     reason: str
     outlier: np.ndarray  # (len(images),) bool: no hypothesis agrees with the similarity
@@ -60,7 +60,7 @@ class AlignedPart:
     """True when the images stay with the parent's similarity because their own part was unreliable."""
 
 
-def _same_scale(part: Similarity2d, parent: Similarity2d, conf: AlignConfig) -> bool:
+def _same_scale(part: Similarity, parent: Similarity, conf: AlignConfig) -> bool:
     """A part split off a submodel is a rigid piece of the same reconstruction: its scale must be the
     parent's, up to ``max_part_scale_ratio``."""
     return abs(np.log(part.scale / parent.scale)) <= np.log(conf.max_part_scale_ratio)

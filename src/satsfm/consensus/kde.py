@@ -34,8 +34,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from satsfm.geo.angles import mean_angle_deg, wrap_deg
-from satsfm.geo.orientation import rot_z_deg
-from satsfm.geo.similarity import fit_similarity
+from satsfm.geo.similarity import Similarity, fit_similarity
 
 
 @dataclass(frozen=True)
@@ -74,26 +73,8 @@ class Hypotheses:
 
 
 @dataclass(frozen=True)
-class Similarity2d:
-    """``enu = scale * R_cw(yaw_deg) @ level + translation``; headings are ``yaw_level + yaw_deg``."""
-
-    scale: float
-    yaw_deg: float
-    translation: np.ndarray
-
-    def rotation(self) -> np.ndarray:
-        return rot_cw(self.yaw_deg)
-
-    def apply(self, xy_level: np.ndarray) -> np.ndarray:
-        return self.scale * np.asarray(xy_level) @ self.rotation().T + self.translation
-
-    def heading_deg(self, yaw_level_deg: np.ndarray) -> np.ndarray:
-        return wrap_deg(np.asarray(yaw_level_deg) + self.yaw_deg)
-
-
-@dataclass(frozen=True)
 class ConsensusResult:
-    similarity: Similarity2d | None
+    similarity: Similarity | None
     """None when it could not be estimated (``reason`` says why)."""
     inlier_hypothesis: np.ndarray  # (N,) index of each image's inlier hypothesis, -1 for outliers
     confidence: float
@@ -106,12 +87,7 @@ class ConsensusResult:
         return self.inlier_hypothesis >= 0
 
 
-def rot_cw(angle_deg: float) -> np.ndarray:
-    """2-D rotation turning vectors clockwise (east of north) by ``angle_deg``."""
-    return rot_z_deg(-angle_deg)[:2, :2]
-
-
-def hypothesis_residuals_m(sim: Similarity2d, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
+def hypothesis_residuals_m(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
                            max_turn_deg: float) -> np.ndarray:  # fmt: skip
     """``(N, K)``: how far hypothesis k of image i lies from where ``sim`` puts the image; inf where the
     hypothesis is missing or its heading is more than ``max_turn_deg`` off the one ``sim`` gives."""
@@ -218,7 +194,7 @@ def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float, fine:
     return mode
 
 
-def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusConfig) -> Similarity2d:
+def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusConfig) -> Similarity:
     """Least-squares 4-DoF similarity from inlier positions, with the yaw combined (by inverse variance)
     with the inliers' heading votes: on a nearly straight walk positions pin the yaw poorly, headings do."""
     fit = fit_similarity(q, p)
@@ -229,8 +205,8 @@ def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusCon
     var_headings = conf.rotation_bandwidth_deg**2 / len(q)
     w = var_headings / (var_positions + var_headings)
     yaw = yaw_headings + w * float(wrap_deg(yaw_positions - yaw_headings))
-    translation = p.mean(axis=0) - fit.scale * rot_cw(yaw) @ q.mean(axis=0)
-    return Similarity2d(fit.scale, yaw, translation)
+    rotated = Similarity.from_yaw(fit.scale, yaw, np.zeros(2))
+    return Similarity.from_yaw(fit.scale, yaw, p.mean(axis=0) - rotated.apply(q.mean(axis=0)))
 
 
 def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
@@ -260,7 +236,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         if isinstance(scales, str):
             failure = failure or scales
             continue
-        rot = rot_cw(phi_c)
+        rot = Similarity.from_yaw(1.0, phi_c, np.zeros(2)).rotation
         for s_vote in scales:
             t_c = p - s_vote * (q @ rot.T)[:, None, :]
             o = _origin_mode(t_c[agree_c], weights[agree_c], conf.origin_bandwidth_m, fine=False)
@@ -276,7 +252,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
 
     # 4. refine on the inliers
-    sim = Similarity2d(s_star, phi_star, origin)
+    sim = Similarity.from_yaw(s_star, phi_star, origin)
     for _ in range(conf.refine_iterations):
         idx = np.nonzero(chosen >= 0)[0]
         if len(idx) < conf.min_inliers:

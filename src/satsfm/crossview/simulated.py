@@ -20,7 +20,6 @@ no information; the confidence is a constant 0.5.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import pyproj
@@ -28,7 +27,8 @@ import pyproj
 from satsfm.crossview.backends import Query, SearchArea, localize_each, register
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
-from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, rot_z_deg
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.geo.similarity import Similarity
 from satsfm.io.jsonfile import read_json_object
 from satsfm.io.site import load_site
 from satsfm.io.wriva import WrivaExtrinsics
@@ -36,22 +36,15 @@ from satsfm.io.wriva import WrivaExtrinsics
 NAME = "simulated"
 
 
-@dataclass(frozen=True)
-class RigidMotion2d:
-    """``p -> centre_to + R(turn) (p - centre_from)`` with R counter-clockwise; headings turn by -turn."""
-
-    centre_from: tuple[float, float]
-    centre_to: tuple[float, float]
-    turn_ccw_deg: float
-
-    def apply(self, east_m: float, north_m: float, heading_deg: float) -> tuple[float, float, float]:
-        offset = rot_z_deg(self.turn_ccw_deg)[:2, :2] @ np.subtract((east_m, north_m), self.centre_from)
-        x, y = np.add(self.centre_to, offset)
-        return float(x), float(y), heading_deg - self.turn_ccw_deg
+def rigid_motion(centre_from: tuple[float, float], centre_to: tuple[float, float], turn_ccw_deg: float) -> Similarity:
+    """The motion taking ``centre_from`` to ``centre_to`` turned counter-clockwise by ``turn_ccw_deg``
+    about it (headings turn by ``-turn_ccw_deg``)."""
+    rotation = Similarity.from_yaw(1.0, -turn_ccw_deg, np.zeros(2))
+    return Similarity.from_yaw(1.0, -turn_ccw_deg, np.asarray(centre_to) - rotation.apply(np.asarray(centre_from)))
 
 
-def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> RigidMotion2d:
-    """The site's look-alike motion, from ``site.json`` when it names doppelganger buildings."""
+def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> Similarity:
+    """The site's look-alike motion (ENU to ENU), from ``site.json`` when it names doppelganger buildings."""
     record_path = area.site_root / "site.json"
     if record_path.exists():
         record = read_json_object(record_path)
@@ -67,10 +60,10 @@ def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> RigidMoti
                 x, y, _ = area.frame.enu_from_lla(lat, lon, 0.0)
                 return float(x), float(y)
 
-            return RigidMotion2d(enu(a), enu(b), float(b["yaw_deg"] - a["yaw_deg"]))
+            return rigid_motion(enu(a), enu(b), float(b["yaw_deg"] - a["yaw_deg"]))
     e_min, e_max, n_min, n_max = area.bounds_enu_m
     pivot = (float(rng.uniform(e_min, e_max)), float(rng.uniform(n_min, n_max)))
-    return RigidMotion2d(pivot, pivot, 180.0)
+    return rigid_motion(pivot, pivot, 180.0)
 
 
 @register(NAME)
@@ -87,7 +80,7 @@ class SimulatedBackend:
             raise SatsfmError("simulated backend: needs top_k >= 1, sigmas >= 0 and topk_recall in [0, 1]")
         self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
         self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
-        self._motion: RigidMotion2d | None = None
+        self._motion: Similarity | None = None
         self._truth: dict[str, WrivaExtrinsics] = {}
 
     def _reference(self, stem: str, area: SearchArea) -> WrivaExtrinsics:
@@ -126,7 +119,8 @@ class SimulatedBackend:
         if u < self.outlier_rate:
             kind, poses = "uniform-outlier", [uniform()]
         elif u < self.outlier_rate + self.doppel_rate:
-            kind, poses = "doppelganger-outlier", [noisy(*self._motion.apply(float(east), float(north), heading))]
+            x, y = self._motion.apply(np.array([east, north], float))
+            kind, poses = "doppelganger-outlier", [noisy(float(x), float(y), float(self._motion.heading_deg(heading)))]
         else:
             kind, poses = "true", [truth]
         rest = [uniform() for _ in range(self.top_k - 1)]

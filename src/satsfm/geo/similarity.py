@@ -6,17 +6,48 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from satsfm.geo.angles import wrap_deg
+from satsfm.geo.orientation import rot_z_deg
+
 
 @dataclass(frozen=True)
 class Similarity:
-    """``dst = scale * rotation @ src + translation`` in any dimension."""
+    """``dst = scale * rotation @ src + translation`` in any dimension (``b_from_a`` names which frames).
+
+    In 2-D, between a levelled model's plane and east/north, the rotation is a turn about the vertical:
+    ``from_yaw`` builds it from ``yaw_deg``, the clockwise turn (as headings turn: a direction at heading
+    ``h`` in ``src`` is at ``h + yaw_deg`` in ``dst``), with ``geo.orientation.rot_z_deg`` (counter-
+    clockwise) at ``-yaw_deg``."""
 
     scale: float
     rotation: np.ndarray
     translation: np.ndarray
 
+    @classmethod
+    def from_yaw(cls, scale: float, yaw_deg: float, translation: np.ndarray) -> Similarity:
+        """A 2-D similarity turning clockwise by ``yaw_deg``."""
+        return cls(float(scale), rot_z_deg(-yaw_deg)[:2, :2], np.asarray(translation, float))
+
+    @property
+    def yaw_deg(self) -> float:
+        """The clockwise turn about the vertical (of a 2-D rotation, or the z part of a 3-D one)."""
+        return float(np.degrees(np.arctan2(self.rotation[0, 1], self.rotation[0, 0])))
+
     def apply(self, points: np.ndarray) -> np.ndarray:
-        return self.scale * points @ self.rotation.T + self.translation
+        return self.scale * np.asarray(points) @ self.rotation.T + self.translation
+
+    def heading_deg(self, heading_src_deg: np.ndarray) -> np.ndarray:
+        """Headings (clockwise) of ``src`` directions in ``dst``, wrapped to [-180, 180)."""
+        return wrap_deg(np.asarray(heading_src_deg) + self.yaw_deg)
+
+    def inverse(self) -> Similarity:
+        rotation = self.rotation.T
+        return Similarity(1.0 / self.scale, rotation, -rotation @ self.translation / self.scale)
+
+    def __matmul__(self, other: Similarity) -> Similarity:
+        """``self @ other``: ``other`` first (``c_from_a = c_from_b @ b_from_a``)."""
+        return Similarity(self.scale * other.scale, self.rotation @ other.rotation,
+                          self.scale * self.rotation @ other.translation + self.translation)  # fmt: skip
 
 
 def fit_similarity(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> Similarity:

@@ -1,0 +1,89 @@
+"""Where the aligned parts put their images: ENU camera poses, and the fallback of an image no part
+holds (its top-1 cross-view hypothesis).
+
+Heights: a levelled submodel has no metric height, and satellite poses none at all, so each part's
+median camera is put ``CAMERA_HEIGHT_M`` above ENU up = 0 (the ground), a stated prior for handheld
+photos, as the cross-view matcher's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from satsfm.alignment.merge import PlacedPart
+from satsfm.alignment.split import AlignedPart
+from satsfm.consensus.kde import Hypotheses
+from satsfm.crossview.hypotheses import HypothesisSet
+from satsfm.sfm.submodel import Submodel
+
+CAMERA_HEIGHT_M = 1.6
+
+
+@dataclass(frozen=True)
+class ImagePose:
+    stem: str
+    east_m: float
+    north_m: float
+    up_m: float
+    cam_from_enu: np.ndarray
+    confidence: float
+    status: str
+    submodel: int | None
+    part: str | None
+
+
+def hypothesis_arrays(hyps: HypothesisSet, stems: list[str]) -> Hypotheses:
+    """The hypotheses of ``stems`` as arrays for the consensus (NaN where an image has fewer)."""
+    k = max((len(hyps.images[s].hypotheses) for s in stems if s in hyps.images), default=1)
+    en = np.full((len(stems), k, 2), np.nan)
+    hd = np.full((len(stems), k), np.nan)
+    for i, stem in enumerate(stems):
+        im = hyps.images.get(stem)
+        for j, h in enumerate(im.hypotheses if im else ()):
+            en[i, j] = (h.east_m, h.north_m)
+            hd[i, j] = h.heading_deg
+    return Hypotheses(en, hd)
+
+
+def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(scale, 3x3 rotation, translation) taking levelled coordinates to ENU: the part's 4-DoF
+    similarity, and heights put so that the median camera stands ``CAMERA_HEIGHT_M`` above ENU up = 0."""
+    sim = part.similarity
+    rotation = np.eye(3)
+    rotation[:2, :2] = sim.rotation  # clockwise by the yaw, about up
+    up0 = CAMERA_HEIGHT_M - sim.scale * float(np.median(z_level))
+    return sim.scale, rotation, np.array([sim.translation[0], sim.translation[1], up0])
+
+
+def poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
+                      parts: list[AlignedPart]) -> tuple[list[ImagePose], list[PlacedPart]]:  # fmt: skip
+    """Every image of the aligned ``parts`` of one submodel, placed in ENU, and the parts as placed."""
+    by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
+    z_level = np.array([im.z for im in sub.images])
+    poses, placed = [], []
+    for part in parts:
+        scale, rotation, translation = _enu_from_level(part, z_level)
+        enu_from_model = rotation @ sub.level_from_model
+        names = frozenset(sub.images[i].name for i in part.images)
+        placed.append(PlacedPart(rec, names, scale, enu_from_model, translation))
+        for idx, is_outlier in zip(part.images, part.outlier, strict=True):
+            image = sub.images[idx]
+            centre, cam_from_enu = placed[-1].place(by_name[image.name])
+            status = "aligned-outlier" if is_outlier else "aligned"
+            confidence = float(np.clip(part.confidence * (0.3 if is_outlier else 1.0), 0.0, 1.0))
+            east, north, up = (float(v) for v in centre)
+            poses.append(ImagePose(Path(image.name).stem, east, north, up, cam_from_enu, confidence, status, sub.id,
+                                   part.path))  # fmt: skip
+    return poses, placed
+
+
+def fallback_pose(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
+    """An image's top-1 cross-view hypothesis as its pose, at half its confidence, with why."""
+    im = hyps.images[stem]
+    top = im.top
+    return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, im.top_cam_from_enu(), 0.5 * im.confidence,
+                     f"crossview-fallback: {reason}", None, None)  # fmt: skip
