@@ -28,7 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from satsfm.crossview.backends import Query, make_backend
-from satsfm.crossview.pipeline import CrossviewConfig, search_area
+from satsfm.crossview.classical import ClassicalConfig
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.pipeline import search_area
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.site import load_site
@@ -49,7 +51,7 @@ def main() -> None:
                                    Path(tmp) / "synth-campus-420m")  # fmt: skip
         site = load_site(site_dir)
         area = search_area(site, CrossviewConfig())
-        backend = make_backend("classical", ground_map=not args.no_ground_map)
+        backend = make_backend(CrossviewConfig(classical=ClassicalConfig(ground_map=not args.no_ground_map)))
         t0 = time.perf_counter()
         backend.localize(Query("warm", site.image_paths[0], None), area)  # builds the satellite spectra once
         setup_s = time.perf_counter() - t0

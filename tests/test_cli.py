@@ -76,3 +76,43 @@ def test_score_on_the_example_site():
     assert result.returncode == 0, result.stderr
     assert "8/9 images scored, 1 missing" in result.stdout
     assert "P90 11.15 m, median 3.80 m, within 5 m 55.6% of 9" in result.stdout
+
+
+def test_every_setting_is_a_flag_and_print_config_round_trips(tmp_path):
+    """``--print-config`` prints every setting of ``satsfm run`` as TOML; each appears in ``--help``; the
+    file read back with ``--config`` and a flag on top resolves to the same settings but that one."""
+    from satsfm.settings import read_toml
+
+    printed = satsfm("run", "--print-config")
+    assert printed.returncode == 0, printed.stderr
+    path = tmp_path / "run.toml"
+    path.write_text(printed.stdout)
+    data = read_toml(path)
+
+    def keys(table, prefix=""):
+        for key, value in table.items():
+            yield from keys(value, f"{prefix}{key}.") if isinstance(value, dict) else [prefix + key]
+
+    flags = [f"--{k.replace('_', '-')}" for k in keys(data)]
+    help_text = satsfm("run", "--help").stdout
+    assert len(flags) > 75 and [f for f in flags if f not in help_text] == []
+    again = satsfm("run", "--config", path, "--crossview.classical.feature", "gray", "--print-config")
+    assert again.returncode == 0, again.stderr
+    changed = again.stdout.replace('feature = "gray"', 'feature = "exg"')
+    assert changed == printed.stdout and 'feature = "gray"' in again.stdout
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ("[crossview]\ntop_k = 'five'\n", "crossview.top_k: expected an integer, got 'five'"),
+        ("[crossview.classical]\nfov = 3\n", "crossview.classical: unknown setting 'fov'"),
+        ("[sfm\n", "malformed TOML"),
+    ],
+)
+def test_bad_config_files_give_one_line_errors(tmp_path, toml, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(toml)
+    result = satsfm("run", "--config", path, "--print-config")
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr

@@ -19,7 +19,7 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     page = (tmp_path / "run" / "report.html").read_text()
     assert page.startswith("<!DOCTYPE html>") and page.count('src="data:image/png;base64,') == 2
     assert not re.search(r'(src|href)="(http|//)', page)  # nothing to fetch: the page stands alone
-    assert "Table 3" in page and "config.json" in page
+    assert "Table 3" in page and "config.toml" in page
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["eval"]["images"]["submitted"] == 10  # every image, localized or flagged
     assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}

@@ -28,3 +28,20 @@ def test_inference_outputs_are_the_same_without_the_truth(campus_walk, tmp_path)
     assert [name for name in a if a[name] != b[name]] == []
     assert (with_truth.parent / "run" / "eval" / "summaries.json").exists()  # scored where the truth is
     assert not (without.parent / "run" / "eval").exists()
+
+
+def test_a_classical_setting_given_in_a_config_file_reaches_the_run_and_its_result(campus_walk, tmp_path):
+    """The ground map switched off in a TOML file: the run writes it in its config.toml, the cross-view
+    stage records it, and no view waits for a ground map."""
+    from satsfm.crossview.hypotheses import read_hypotheses
+    from satsfm.settings import read_toml
+
+    config = tmp_path / "settings.toml"
+    config.write_text("[crossview.classical]\nground_map = false\n")
+    out = tmp_path / "run"
+    assert main(["run", str(campus_walk), "--out", str(out), "--config", str(config), "--single-pass"]) == 0
+    written = read_toml(out / "config.toml")
+    assert written["crossview"]["classical"]["ground_map"] is False and written["resolve_doppelgangers"] is False
+    hyps = read_hypotheses(out / "crossview" / "hypotheses.json")
+    assert hyps.meta["ground_map"] is False
+    assert not [im.status for im in hyps.images.values() if "ground map" in im.status]

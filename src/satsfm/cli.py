@@ -1,17 +1,53 @@
-"""The ``satsfm`` command line. Errors the user caused print one line and exit with code 2."""
+"""The ``satsfm`` command line. Errors the user caused print one line and exit with code 2.
+
+Every setting of a stage is a flag generated from its config dataclass (``satsfm.settings``): ``--help``
+lists them with their docs and defaults, ``--config FILE`` reads a TOML file of the same shape (what
+``--print-config`` prints and every run writes beside its outputs), and flags override the file.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from satsfm import __version__
 from satsfm.errors import SatsfmError
 
 log = logging.getLogger("satsfm")
+
+# short spellings of the most used settings, beside their generated flags
+RUN_ALIASES = {
+    "crossview.backend": ("--backend",),
+    "crossview.top_k": ("--top-k",),
+    "crossview.seed": ("--seed",),
+    "sfm.num_threads": ("--threads",),
+    **{f"crossview.simulated.{name}": (f"--sim-{name.replace('_', '-')}",)
+       for name in ("outlier_rate", "doppel_rate", "sigma_m", "sigma_deg", "topk_recall")},
+}  # fmt: skip
+CROSSVIEW_ALIASES = {k.removeprefix("crossview."): v for k, v in RUN_ALIASES.items() if k.startswith("crossview.")}
+
+
+def _configured(p: argparse.ArgumentParser, cls: type, aliases: Mapping[str, tuple[str, ...]] | None = None,
+                prefix: str = "") -> None:  # fmt: skip
+    """The flags of config ``cls`` (``prefix`` its place in the command's config), ``--config`` and
+    ``--print-config``."""
+    from satsfm.settings import add_arguments
+
+    p.add_argument("--config", type=Path, help="TOML file of settings (the shape --print-config prints)")
+    p.add_argument("--print-config", action="store_true", help="print the resolved settings as TOML and exit")
+    add_arguments(p, cls, prefix, aliases)
+    p.set_defaults(config_class=cls)
+
+
+def _resolved(args: argparse.Namespace) -> Any:
+    from satsfm.settings import resolve
+
+    return resolve(args.config_class, args, args.config)
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
@@ -58,42 +94,18 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_synth(args: argparse.Namespace) -> int:
-    from satsfm.synthetic.config import SynthConfig
+def _cmd_synth(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.synthetic.generate import synthesize_site
-    from satsfm.synthetic.ortho import OrthoLook
 
-    conf = SynthConfig(
-        scenario=args.scenario,
-        seed=args.seed,
-        n_images=args.images,
-        degraded_step=args.step,
-        loop_fraction=args.loop_fraction,
-        width=args.width,
-        height=args.height,
-        hfov_deg=args.hfov,
-        half_extent_m=args.half_extent,
-        gsd_m=args.gsd,
-        ortho=OrthoLook(lean_deg=args.ortho_lean),
-        cameras=args.cameras,
-        exif_strip_fraction=args.exif_strip,
-    )
     out = synthesize_site(conf, args.out, overwrite=args.overwrite, heldout=args.heldout)
     print(f"synthetic {conf.scenario} site written to {out}")
     return 0
 
 
-def _cmd_sfm(args: argparse.Namespace) -> int:
+def _cmd_sfm(args: argparse.Namespace, conf: Any) -> int:
     from satsfm import sfm
     from satsfm.sfm.pipeline import read_priors
 
-    conf = sfm.SfmConfig(
-        num_neighbors=args.neighbors,
-        num_threads=args.threads,
-        max_image_size=args.max_image_size,
-        doppelganger=args.doppelganger,
-        seed=args.seed,
-    )
     priors = read_priors(args.priors) if args.priors else None
     result = sfm.run(args.site_dir, args.out, conf, priors=priors, calibration=args.calibration)
     sizes = ", ".join(str(len(s.images)) for s in result.submodels) or "none"
@@ -102,72 +114,33 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_calibration_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--calibration", type=Path, help="JSON of known intrinsics per image or camera (README: "
-                   "Cameras), used as given; the other cameras come from EXIF and SfM")  # fmt: skip
-
-
-def _add_crossview_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--backend", default="classical", help="cross-view backend: classical | simulated (default classical)"
-    )
-    p.add_argument("--top-k", type=int, default=5, help="cross-view hypotheses per image (default 5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated backend (default 0)")
-    g = p.add_argument_group("simulated backend (a simulation from reference/, for experiments)")
-    g.add_argument("--sim-outlier-rate", type=float, default=0.2, help="top-1 uniform outlier probability")
-    g.add_argument("--sim-doppel-rate", type=float, default=0.0, help="top-1 look-alike-place outlier probability")
-    g.add_argument("--sim-sigma-m", type=float, default=3.0, help="position noise of true hypotheses, m")
-    g.add_argument("--sim-sigma-deg", type=float, default=5.0, help="heading noise of true hypotheses, deg")
-    g.add_argument("--sim-topk-recall", type=float, default=0.5, help="P(true pose among the lower ranks | outlier)")
-
-
-def _crossview_config(args: argparse.Namespace):
-    from satsfm.crossview.pipeline import CrossviewConfig
-
-    settings = {}
-    if args.backend == "simulated":
-        settings = {
-            "outlier_rate": args.sim_outlier_rate,
-            "doppel_rate": args.sim_doppel_rate,
-            "sigma_m": args.sim_sigma_m,
-            "sigma_deg": args.sim_sigma_deg,
-            "topk_recall": args.sim_topk_recall,
-        }
-    return CrossviewConfig(backend=args.backend, top_k=args.top_k, seed=args.seed, backend_settings=settings)
-
-
-def _cmd_crossview(args: argparse.Namespace) -> int:
+def _cmd_crossview(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.crossview.pipeline import run
     from satsfm.sfm.submodel import read_submodels
 
     submodels = read_submodels(args.out) if (Path(args.out) / "sfm" / "summary.json").exists() else []
-    hyps = run(args.site_dir, args.out, _crossview_config(args), submodels=submodels, calibration=args.calibration)
-    label = " (SIMULATED from reference/)" if args.backend == "simulated" else ""
+    hyps = run(args.site_dir, args.out, conf, submodels=submodels, calibration=args.calibration)
+    label = " (SIMULATED from reference/)" if hyps.simulation else ""
     registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)
-    print(f"{len(hyps.images)} images localized by {args.backend}{label}, top-{args.top_k} hypotheses each "
-          f"({len(registered)} registered in {Path(args.out) / 'sfm'}: pitch, roll and ground from there); "
+    print(f"{len(hyps.images)} images localized by {conf.backend}{label}, top-{conf.top_k} hypotheses each "
+          f"({len(registered)} registered in {Path(args.out) / 'sfm'}: cameras, pitch, roll and ground from there); "
           f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
     return 0
 
 
-def _cmd_align(args: argparse.Namespace) -> int:
+def _cmd_align(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.alignment.pipeline import run
-    from satsfm.alignment.split import AlignConfig
 
-    poses = run(args.out, AlignConfig(outlier_threshold_m=args.outlier_threshold))
+    poses = run(args.out, conf)
     aligned = sum(p.status == "aligned" for p in poses.values())
     print(f"{len(poses)} images geo-localized ({aligned} aligned through SfM); submission in "
           f"{Path(args.out) / 'submission'}")  # fmt: skip
     return 0
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from satsfm.run import RunConfig, run
-    from satsfm.sfm import SfmConfig
+def _cmd_run(args: argparse.Namespace, conf: Any) -> int:
+    from satsfm.run import run
 
-    conf = RunConfig(crossview=_crossview_config(args), sfm=SfmConfig(num_threads=args.threads),
-                     resolve_doppelgangers=not args.single_pass, priors_for_sfm=args.priors_for_sfm,
-                     calibration=None if args.calibration is None else str(args.calibration))  # fmt: skip
     summary = run(args.site_dir, args.out, conf)
     if "eval" in summary:
         print((Path(args.out) / "eval" / "tables.md").read_text())
@@ -175,10 +148,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_demo(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.run import demo
 
-    report = demo(args.out, backend=args.backend, n_images=args.images, half_extent_m=args.half_extent)
+    report = demo(args.out, conf)
     run_dir = report.parent
     if (run_dir / "eval" / "tables.md").exists():
         print((run_dir / "eval" / "tables.md").read_text())
@@ -202,108 +175,107 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _subcommand(sub, name: str, help_text: str, func: Callable) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_text, description=help_text)
+    p.set_defaults(func=func)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="satsfm", description=__doc__)
+    from satsfm.alignment.split import AlignConfig
+    from satsfm.config import DemoConfig, RunConfig
+    from satsfm.crossview.config import CrossviewConfig
+    from satsfm.sfm.config import SfmConfig
+    from satsfm.synthetic.config import SynthConfig
+
+    parser = _Parser(prog="satsfm", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action="version", version=f"satsfm {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    configured: list[tuple[argparse.ArgumentParser, type, dict]] = []  # their config flags go last
 
-    p = sub.add_parser("score", help="score WRIVA-CVGL predictions against a site's reference metadata")
+    p = _subcommand(sub, "run", "every stage on a site: SfM, cross-view, again pruned, alignment, scores", _cmd_run)
+    configured.append((p, RunConfig, RUN_ALIASES))
+    p.add_argument("site_dir", type=Path, nargs="?", help="the site folder (WRIVA-CVGL layout)")
+    p.add_argument("--out", type=Path, help="run folder (reruns resume stage by stage)")
+    p.add_argument("--single-pass", dest="resolve_doppelgangers", action="store_false", default=argparse.SUPPRESS,
+                   help="SfM and cross-view once (the same as --no-resolve-doppelgangers)")  # fmt: skip
+
+    p = _subcommand(sub, "demo", "synthesize the campus scenario, run everything on it, write the report", _cmd_demo)
+    configured.append((p, DemoConfig, {"run.crossview.backend": ("--backend",), "half_extent_m": ("--half-extent",)}))
+    p.add_argument("--out", type=Path, default=Path("satsfm-demo"), help="demo folder (default ./satsfm-demo)")
+
+    p = _subcommand(sub, "sfm", "SfM submodels of a site's ground images (pycolmap), into OUT/sfm/", _cmd_sfm)
+    configured.append((p, SfmConfig, {"num_threads": ("--threads",)}))
+    p.add_argument("site_dir", type=Path, nargs="?", help="the site folder (WRIVA-CVGL layout)")
+    p.add_argument("--out", type=Path, help="run folder (results go to OUT/sfm/; reruns resume)")
+    p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg}}: spatial pairs and "
+                   "geo pruning")  # fmt: skip
+    p.add_argument("--calibration", type=Path, help="JSON of known intrinsics per image or camera, used as given")
+
+    p = _subcommand(sub, "crossview", "cross-view pose hypotheses of every ground image, into OUT/crossview/",
+                    _cmd_crossview)  # fmt: skip
+    configured.append((p, CrossviewConfig, CROSSVIEW_ALIASES))
+    p.add_argument("site_dir", type=Path, nargs="?", help="the site folder (WRIVA-CVGL layout)")
+    p.add_argument("--out", type=Path, help="run folder (results go to OUT/crossview/)")
+    p.add_argument("--calibration", type=Path, help="JSON of known intrinsics per image or camera, used as given")
+
+    p = _subcommand(sub, "align", "consensus, alignment with splits and geo-referenced outputs of a run folder",
+                    _cmd_align)  # fmt: skip
+    configured.append((p, AlignConfig, {}))
+    p.add_argument("out", type=Path, nargs="?", help="run folder holding sfm/ and crossview/")
+
+    p = _subcommand(sub, "synth", "write a synthetic site (WRIVA layout, exact ground truth)", _cmd_synth)
+    configured.append((p, SynthConfig, {"n_images": ("--images",), "degraded_step": ("--step",),
+                                        "exif_strip_fraction": ("--exif-strip",)}))  # fmt: skip
+    p.add_argument("scenario_arg", nargs="?", metavar="SCENARIO",
+                   help="campus | two-zones | degraded | sparse | large (sets --scenario)")  # fmt: skip
+    p.add_argument("--out", type=Path, help="site folder to write")
+    p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
+    p.add_argument("--heldout", action="store_true", help="allow a held-out seed (9001-9010), to measure on it")
+
+    p = _subcommand(sub, "evaluate", "the paper's tables and error CDFs of a run folder against reference/",
+                    _cmd_evaluate)  # fmt: skip
+    p.add_argument("out", type=Path, help="run folder (after `satsfm run` or `satsfm align`)")
+    p.add_argument("--site", type=Path, required=True, help="the site folder with reference/")
+
+    p = _subcommand(sub, "score", "score WRIVA-CVGL predictions against a site's reference metadata", _cmd_score)
     p.add_argument("site_dir", type=Path, help="site folder with reference/*.json")
     p.add_argument("pred_dir", type=Path, help="folder of <stem>.json predictions (or a submission root with <site>/)")
     p.add_argument("--json", type=Path, help="also write the scores, per image, to this JSON file")
-    p.add_argument(
-        "--heading-convention",
-        choices=("true", "scorer"),
-        default="true",
-        help="headings are true azimuths (default) or include the UTM meridian convergence as the organisers' scorer",
-    )
-    p.set_defaults(func=_cmd_score)
+    p.add_argument("--heading-convention", choices=("true", "scorer"), default="true",
+                   help="headings are true azimuths (default) or include the UTM meridian convergence as the "
+                   "organisers' scorer")  # fmt: skip
 
-    p = sub.add_parser("synth", help="write a synthetic site (WRIVA layout, exact ground truth)")
-    p.add_argument("scenario", help="campus | two-zones | degraded | sparse | large")
-    p.add_argument("--out", type=Path, required=True, help="site folder to write")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
-    p.add_argument("--images", type=int, help="number of ground images (default: the scenario's)")
-    p.add_argument("--step", type=int, default=0, help="degraded scenario severity 0..4 (default 0)")
-    p.add_argument("--loop-fraction", type=float, default=1.0, help="fraction of each walking loop covered")
-    p.add_argument("--width", type=int, default=640, help="image width, px")
-    p.add_argument("--height", type=int, default=480, help="image height, px")
-    p.add_argument("--hfov", type=float, default=70.0, help="horizontal field of view, deg")
-    p.add_argument("--half-extent", type=float, default=150.0, help="site half size, m (ortho covers twice this)")
-    p.add_argument("--gsd", type=float, default=0.5, help="ortho ground sample distance, m")
-    p.add_argument("--ortho-lean", type=float, default=0.0, help="off-nadir lean of the ortho, deg")
-    p.add_argument("--cameras", type=int, default=3, help="devices in the collection (default 3; 1: one pinhole)")
-    p.add_argument("--exif-strip", type=float, default=0.0, help="fraction of images written without EXIF")
-    p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
-    p.add_argument("--heldout", action="store_true", help="allow a held-out seed (9001-9010), to measure on it")
-    p.set_defaults(func=_cmd_synth)
-
-    p = sub.add_parser("sfm", help="SfM submodels of a site's ground images (pycolmap), into OUT/sfm/")
+    p = _subcommand(sub, "info", "describe a site folder: images, reference metadata, satellite rasters", _cmd_info)
     p.add_argument("site_dir", type=Path)
-    p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/sfm/; reruns resume)")
-    p.add_argument("--priors", type=Path, help="JSON {stem: {east_m, north_m, heading_deg}}: spatial "
-                   "pairs and geo pruning")  # fmt: skip
-    p.add_argument("--neighbors", type=int, default=40, help="retrieval pairs per image (default 40)")
-    p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
-    p.add_argument("--max-image-size", type=int, default=1600, help="longest side for SIFT, px (default 1600)")
-    p.add_argument("--doppelganger", choices=["geo", "none"], default="geo", help="doppelganger pruning")
-    p.add_argument("--seed", type=int, default=0)
-    _add_calibration_argument(p)
-    p.set_defaults(func=_cmd_sfm)
 
-    p = sub.add_parser("crossview", help="cross-view pose hypotheses of every ground image, into OUT/crossview/")
-    p.add_argument("site_dir", type=Path)
-    p.add_argument("--out", type=Path, required=True, help="run folder (results go to OUT/crossview/)")
-    _add_crossview_arguments(p)
-    _add_calibration_argument(p)
-    p.set_defaults(func=_cmd_crossview)
-
-    p = sub.add_parser("align", help="consensus, alignment with splits and geo-referenced outputs of a run folder")
-    p.add_argument("out", type=Path, help="run folder holding sfm/ and crossview/")
-    p.add_argument("--outlier-threshold", type=float, default=15.0, help="horizontal outlier threshold, m (15)")
-    p.set_defaults(func=_cmd_align)
-
-    p = sub.add_parser("run", help="every stage on a site: cross-view, SfM, consensus and alignment, scores")
-    p.add_argument("site_dir", type=Path)
-    p.add_argument("--out", type=Path, required=True, help="run folder (reruns resume stage by stage)")
-    p.add_argument("--threads", type=int, default=2, help="extraction and matching threads (default 2)")
-    p.add_argument(
-        "--single-pass",
-        action="store_true",
-        help="SfM and cross-view once (no second pass pruning doppelgangers by the first's top-1s)",
-    )
-    p.add_argument("--priors-for-sfm", action="store_true",
-                   help="cross-view first, without SfM; its top-1s SfM's priors for pairs and pruning")  # fmt: skip
-    _add_crossview_arguments(p)
-    _add_calibration_argument(p)
-    p.set_defaults(func=_cmd_run)
-
-    p = sub.add_parser("demo", help="synthesize the campus scenario, run everything on it, write the report")
-    p.add_argument("--out", type=Path, default=Path("satsfm-demo"), help="demo folder (default ./satsfm-demo)")
-    p.add_argument("--backend", default="classical", help="cross-view backend: classical (default) | simulated")
-    p.add_argument("--images", type=int, default=40, help="ground images (default 40)")
-    p.add_argument("--half-extent", type=float, default=150.0, help="site half size, m (default 150)")
-    p.set_defaults(func=_cmd_demo)
-
-    p = sub.add_parser("evaluate", help="the paper's tables and error CDFs of a run folder against reference/")
-    p.add_argument("out", type=Path, help="run folder (after `satsfm run` or `satsfm align`)")
-    p.add_argument("--site", type=Path, required=True, help="the site folder with reference/")
-    p.set_defaults(func=_cmd_evaluate)
-
-    p = sub.add_parser("info", help="describe a site folder: images, reference metadata, satellite rasters")
-    p.add_argument("site_dir", type=Path)
-    p.set_defaults(func=_cmd_info)
+    for p, cls, aliases in configured:
+        _configured(p, cls, aliases)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
-    )
     try:
-        return args.func(args)
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+        )
+        if getattr(args, "config_class", None) is None:
+            return args.func(args)
+        conf = _resolved(args)
+        if getattr(args, "scenario_arg", None) is not None:  # synth's positional SCENARIO
+            conf = dataclasses.replace(conf, scenario=args.scenario_arg)
+        if args.print_config:
+            from satsfm.settings import to_toml
+
+            print(to_toml(conf), end="")
+            return 0
+        missing = [name for name in ("site_dir", "out") if name in vars(args) and vars(args)[name] is None]
+        if missing:
+            names = " and ".join("--out" if n == "out" and args.command != "align" else n.upper() for n in missing)
+            raise SatsfmError(f"satsfm {args.command} needs {names}")
+        return args.func(args, conf)
     except SatsfmError as exc:
         print(f"satsfm: error: {exc}", file=sys.stderr)
         return 2

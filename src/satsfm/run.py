@@ -9,45 +9,29 @@ reference metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's
 plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none") a single pass runs
 straight into ``OUT/``; with ``priors_for_sfm`` the cross-view stage runs first, without SfM, and its
 hypotheses are SfM's priors for pairs and pruning.
-The resolved settings go to ``OUT/config.json``; each stage skips what it already finished; the last
-step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
+The resolved settings go to ``OUT/config.toml`` (what ``--config`` reads); each stage skips what it
+already finished; the last step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from satsfm.alignment.pipeline import run as align_run
-from satsfm.alignment.split import AlignConfig
+from satsfm.config import DemoConfig, RunConfig
 from satsfm.crossview.hypotheses import HypothesisSet
-from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
 from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
-from satsfm.sfm import SfmConfig
+from satsfm.settings import to_toml
 from satsfm.sfm import run as sfm_run
 from satsfm.sfm.pairs import PosePrior
 from satsfm.timing import timed
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    crossview: CrossviewConfig = field(default_factory=CrossviewConfig)
-    sfm: SfmConfig = field(default_factory=SfmConfig)
-    align: AlignConfig = field(default_factory=AlignConfig)
-    resolve_doppelgangers: bool = True
-    """SfM and cross-view twice: the first pass's top-1s prune SfM's doppelganger edges (module docstring)."""
-    priors_for_sfm: bool = False
-    """Cross-view first, without SfM gravity, its top-1s SfM's priors for spatial pairs and pruning."""
-    calibration: str | None = None
-    """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
-    from EXIF and SfM's self-calibration."""
 
 
 def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
@@ -61,7 +45,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     site = load_site(site_dir, require_rasters=True)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_json(out_dir / "config.json", {"site": str(site.root.resolve()), **asdict(conf)})
+    (out_dir / "config.toml").write_text(f"# satsfm run {site.root.resolve()}\n" + to_toml(conf))
     timings: dict[str, float] = {}
 
     if conf.priors_for_sfm:
@@ -96,17 +80,16 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     return summary
 
 
-def demo(
-    out_dir: str | Path, *, backend: str = "classical", n_images: int = 40, half_extent_m: float = 150.0, seed: int = 0
-) -> Path:
+def demo(out_dir: str | Path, conf: DemoConfig | None = None) -> Path:
     """Synthesize the ``campus`` scenario into ``out_dir/site`` (reused when it is already there) and run
     everything on it into ``out_dir/run``; returns the report's path."""
     from satsfm.synthetic.config import SynthConfig
     from satsfm.synthetic.generate import ensure_site
 
+    conf = conf or DemoConfig()
     out_dir = Path(out_dir)
-    synth = SynthConfig(scenario="campus", n_images=n_images, loop_fraction=0.5, half_extent_m=half_extent_m,
-                        seed=seed)  # fmt: skip
+    synth = SynthConfig(scenario="campus", n_images=conf.images, loop_fraction=0.5, half_extent_m=conf.half_extent_m,
+                        seed=conf.seed)  # fmt: skip
     site_dir = ensure_site(synth, out_dir / "site")
-    run(site_dir, out_dir / "run", RunConfig(crossview=CrossviewConfig(backend=backend, seed=seed)))
+    run(site_dir, out_dir / "run", conf.run)
     return out_dir / "run" / "report.html"

@@ -8,9 +8,10 @@ import pytest
 
 from satsfm import sfm
 from satsfm.alignment.pipeline import run
+from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import read_hypotheses
-from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.crossview.simulated import SimulatedConfig
 from satsfm.evaluation.cvgl import score_site
 from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.similarity import fit_similarity
@@ -45,7 +46,7 @@ def test_glued_doppelganger_loop_is_split_and_localized(tmp_path):
     site = synthesize_site(SynthConfig(scenario="campus", n_images=80, seed=0), tmp_path / "synth-campus")
     out = tmp_path / "run"
     sfm.run(site, out, sfm.SfmConfig(doppelganger="none"))
-    crossview_run(site, out, CrossviewConfig(backend="simulated", seed=1, backend_settings=SIMULATED))
+    crossview_run(site, out, CrossviewConfig(backend="simulated", seed=1, simulated=SimulatedConfig(**SIMULATED)))
     poses = run(out)
     parts = {p.part for p in poses.values() if p.part}
     statuses = {s: sum(p.status.startswith(s) for p in poses.values()) for s in ("aligned", "crossview")}
@@ -62,7 +63,7 @@ def test_two_zones_merge_into_one_metric_model(tmp_path):
     site = synthesize_site(SynthConfig(scenario="two-zones", n_images=120, seed=0), tmp_path / "synth-two-zones")
     out = tmp_path / "run"
     sfm.run(site, out)
-    crossview_run(site, out, CrossviewConfig(backend="simulated", seed=1, backend_settings=SIMULATED))
+    crossview_run(site, out, CrossviewConfig(backend="simulated", seed=1, simulated=SimulatedConfig(**SIMULATED)))
     run(out)
     record, _ = load_site_record(site)
     merged = pycolmap.Reconstruction(out / "aligned" / "model")

@@ -12,12 +12,14 @@ import pytest
 from satsfm import sfm
 from satsfm.alignment.pipeline import run
 from satsfm.cli import main
+from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import read_hypotheses, write_hypotheses
-from satsfm.crossview.pipeline import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.crossview.simulated import SimulatedConfig
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.cvgl import score_site
 from satsfm.io.submission import SIMULATION_LABEL, read_predictions
+from satsfm.settings import read_toml
 from satsfm.sfm.submodel import read_submodels
 
 
@@ -26,7 +28,7 @@ def aligned_run(campus_walk, tmp_path_factory):
     out = tmp_path_factory.mktemp("align-run")
     sfm.run(campus_walk, out, sfm.SfmConfig(num_neighbors=8))
     settings = {"outlier_rate": 0.3, "sigma_m": 3.0, "sigma_deg": 5.0, "topk_recall": 0.5}
-    crossview_run(campus_walk, out, CrossviewConfig(backend="simulated", seed=3, backend_settings=settings))
+    crossview_run(campus_walk, out, CrossviewConfig(backend="simulated", seed=3, simulated=SimulatedConfig(**settings)))
     return out, run(out)
 
 
@@ -130,8 +132,9 @@ def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
     assert ev["submodels"]["sfm"] >= 1 and ev["submodels"]["after_split"] >= ev["submodels"]["sfm"]
     for name in ("per_image.csv", "tables.md", "cdf.png"):
         assert (tmp_path / "eval" / name).stat().st_size > 100
-    config = json.loads((tmp_path / "config.json").read_text())
+    config = read_toml(tmp_path / "config.toml")
     assert config["crossview"]["backend"] == "simulated" and config["sfm"]["num_neighbors"] == 40
+    assert config["crossview"]["simulated"]["outlier_rate"] == 0.3
     assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14
     # the second SfM pass started from the first's matches, pruned by its top-1s (30% outliers: some overruled)
     assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}
@@ -145,7 +148,7 @@ def test_satsfm_run_single_pass_maps_once(campus_walk, tmp_path):
     assert main(argv) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["timings_s"]) == {"sfm_s", "crossview_s", "align_s"} and not (tmp_path / "first").exists()
-    assert json.loads((tmp_path / "config.json").read_text())["resolve_doppelgangers"] is False
+    assert read_toml(tmp_path / "config.toml")["resolve_doppelgangers"] is False
     assert summary["eval"]["images"]["submitted"] == 14
 
 

@@ -7,8 +7,11 @@ import pytest
 
 from satsfm.crossview.backends import Query, SearchArea, make_backend
 from satsfm.crossview.bev import BevGrid, ground_mask, ground_to_bev, masked_ncc
-from satsfm.crossview.classical import _quarter_turns, _Spectra, _Template
-from satsfm.crossview.pipeline import CrossviewConfig, search_area
+from satsfm.crossview.classical import ClassicalConfig
+from satsfm.crossview.classical.features import radius_px
+from satsfm.crossview.classical.ncc import Spectra, Template, quarter_turns
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.pipeline import search_area
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
@@ -81,7 +84,8 @@ def _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
 def test_classical_recovers_the_pose_on_flat_ground(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg):
     area = plane[-1]
     path, east, north, lat, lon = _photo(plane, tmp_path, x_m, y_m, heading_deg, pitch_deg)
-    backend = make_backend("classical", top_k=3, pitch_candidates_deg=(pitch_deg - 2.0, pitch_deg, pitch_deg + 2.0))
+    candidates = (pitch_deg - 2.0, pitch_deg, pitch_deg + 2.0)
+    backend = make_backend(CrossviewConfig(top_k=3, classical=ClassicalConfig(pitch_candidates_deg=candidates)))
     result = backend.localize(Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480)), area)
     raster = area.rasters[0]
     true_heading = heading_deg + meridian_convergence_deg(raster.crs, float(lat), float(lon))
@@ -106,22 +110,22 @@ def test_the_highpass_channel_tells_a_repeated_layout_apart(repeated_plane, tmp_
     path, east, north, _, _ = _photo(repeated_plane, tmp_path, x_m, y_m, heading_deg, -8.0)
     query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))
     confidence = {}
-    for sigma_m in (None, 2.5):
-        result = make_backend("classical", top_k=3, pitch_candidates_deg=(-8.0,),
-                              highpass_sigma_m=sigma_m).localize(query, area)  # fmt: skip
+    for sigma_m in (0.0, 2.5):
+        classical = ClassicalConfig(pitch_candidates_deg=(-8.0,), highpass_sigma_m=sigma_m)
+        result = make_backend(CrossviewConfig(top_k=3, classical=classical)).localize(query, area)
         top = result.hypotheses[0]
         assert np.hypot(top.east_m - east, top.north_m - north) < 0.5
         assert min(np.hypot(h.east_m - east, h.north_m - north) for h in result.hypotheses[1:]) > 10.0
         confidence[sigma_m] = result.confidence
-    print(f"lead of the right place: layout only {confidence[None]:.3f}, with the texture {confidence[2.5]:.3f}")
-    assert confidence[2.5] >= 1.8 * confidence[None]
+    print(f"lead of the right place: layout only {confidence[0.0]:.3f}, with the texture {confidence[2.5]:.3f}")
+    assert confidence[2.5] >= 1.8 * confidence[0.0]
 
 
 def test_unreadable_image_gets_a_flagged_fallback(plane, tmp_path):
     *_, area = plane
     bad = tmp_path / "bad.jpg"
     bad.write_bytes(b"not an image")
-    result = make_backend("classical").localize(Query("bad", bad, None), area)
+    result = make_backend(CrossviewConfig()).localize(Query("bad", bad, None), area)
     assert result.status.startswith("fallback") and result.confidence == 0.0
     assert len(result.hypotheses) == 1 and result.hypotheses[0].backend == "fallback"
 
@@ -180,7 +184,8 @@ def test_a_wrong_pitch_costs_accuracy_that_the_pitch_search_recovers(plane, tmp_
     query = Query("g", path, WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480))
     errors = {}
     for label, candidates in (("2 deg wrong", (pitch_deg - 2.0,)), ("searched", (-10.0, -8.0, -6.0, -4.0))):
-        top = make_backend("classical", pitch_candidates_deg=candidates).localize(query, area).hypotheses[0]
+        backend = make_backend(CrossviewConfig(classical=ClassicalConfig(pitch_candidates_deg=candidates)))
+        top = backend.localize(query, area).hypotheses[0]
         errors[label] = float(np.hypot(top.east_m - east, top.north_m - north))
     print(f"pitch 2 deg wrong: {errors['2 deg wrong']:.2f} m; searched over 4 pitches: {errors['searched']:.2f} m")
     assert errors["searched"] < 0.5 and errors["searched"] < errors["2 deg wrong"]
@@ -197,7 +202,7 @@ def test_sfm_gravity_a_little_off_is_refined(plane, tmp_path):
     errors, pitches = {}, {}
     for label, offsets in (("refined", {}), ("fixed", {"gravity_pitch_offsets_deg": (0.0,),
                                                          "refine_pitch_offsets_deg": (0.0,)})):  # fmt: skip
-        result = make_backend("classical", **offsets).localize(query, area)
+        result = make_backend(CrossviewConfig(classical=ClassicalConfig(**offsets))).localize(query, area)
         top = result.hypotheses[0]
         errors[label], pitches[label] = float(np.hypot(top.east_m - east, top.north_m - north)), result.pitch_deg
     print(f"SfM pitch 0.4 deg off: refined {errors['refined']:.2f} m at pitch {pitches['refined']:.2f}, "
@@ -218,7 +223,8 @@ def test_the_ground_map_localizes_views_that_see_little_ground(one_camera_walk):
         meta = read_metadata(site.reference_paths[path.stem])
         queries.append(Query(path.stem, path, meta.intrinsics))
         truth[path.stem] = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)[:2]
-    runs = {on: make_backend("classical", ground_map=on).localize_all(queries, area) for on in (True, False)}
+    runs = {on: make_backend(CrossviewConfig(classical=ClassicalConfig(ground_map=on))).localize_all(queries, area)
+            for on in (True, False)}  # fmt: skip
     waited = [stem for stem, r in runs[True].items() if "against the ground map of" in r.status]
 
     def within_5m(results, stems):
@@ -237,11 +243,11 @@ def test_the_fft_ncc_is_the_masked_ncc_at_every_placement():
     rng = np.random.default_rng(3)
     image = 50 * cv2.GaussianBlur(rng.normal(size=(2, 57, 51)).transpose(1, 2, 0), (0, 0), 2.0).transpose(2, 0, 1)
     r = 12
-    spectra = _Spectra.of(image.astype(np.float32), r)  # an FFT shape of odd sides, 81 x 75
+    spectra = Spectra.of(image.astype(np.float32), r)  # an FFT shape of odd sides, 81 x 75
     template = rng.normal(size=(2, 2 * r + 1, 2 * r + 1)).astype(np.float32)
     rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
     mask = (rows < -1) & (np.abs(cols) <= -rows)  # a BEV's wedge ahead of the camera
-    ncc = spectra.ncc(_Template.of(template, mask))
+    ncc = spectra.ncc(Template.of(template, mask))
     assert ncc.shape == (57, 51)
     for row, col in [(0, 0), (28, 25), (56, 50), (10, 40), (50, 5)]:  # at the edges: the reflected context
         window = spectra.image[:, row : row + 2 * r + 1, col : col + 2 * r + 1]
@@ -253,13 +259,13 @@ def test_a_template_turned_by_quarter_turns_is_correlated_exactly():
     rng = np.random.default_rng(4)
     image = 50 * cv2.GaussianBlur(rng.normal(size=(2, 57, 51)).transpose(1, 2, 0), (0, 0), 2.0).transpose(2, 0, 1)
     r = 12
-    spectra = _Spectra.of(image.astype(np.float32), r)  # not square: a quarter turn swaps its sides
+    spectra = Spectra.of(image.astype(np.float32), r)  # not square: a quarter turn swaps its sides
     template = rng.normal(size=(2, 2 * r + 1, 2 * r + 1)).astype(np.float32)
     rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
     mask = (rows < -1) & (np.abs(cols) <= -rows) & (cols < 4)  # a wedge with no symmetry
-    unturned = _Template.of(template, mask)
+    unturned = Template.of(template, mask)
     for q in range(1, 4):  # turned clockwise, as a heading 90 q deg on
-        direct = spectra.ncc(_Template.of(np.rot90(template, -q, axes=(1, 2)), np.rot90(mask, -q)))
+        direct = spectra.ncc(Template.of(np.rot90(template, -q, axes=(1, 2)), np.rot90(mask, -q)))
         turned = spectra.ncc(unturned, q)
         assert turned.shape == direct.shape == (57, 51)
         assert np.abs(turned - direct).max() < 1e-5
@@ -267,16 +273,16 @@ def test_a_template_turned_by_quarter_turns_is_correlated_exactly():
 
 
 def test_headings_a_quarter_turn_apart_share_a_template():
-    groups = dict(_quarter_turns(np.arange(0.0, 360.0, 5.0)))
+    groups = dict(quarter_turns(np.arange(0.0, 360.0, 5.0)))
     assert len(groups) == 18 and groups[5.0] == [(1, 0), (19, 1), (37, 2), (55, 3)]
-    assert _quarter_turns([37.0, 38.0, 127.0, -53.0]) == [(37.0, [(0, 0), (2, 1), (3, 3)]), (38.0, [(1, 0)])]
+    assert quarter_turns([37.0, 38.0, 127.0, -53.0]) == [(37.0, [(0, 0), (2, 1), (3, 3)]), (38.0, [(1, 0)])]
 
 
 def test_a_bev_with_a_stride_is_swept_at_every_other_heading_only():
-    backend = make_backend("classical")
+    backend = make_backend(CrossviewConfig())
     rng = np.random.default_rng(5)
     image = cv2.GaussianBlur(rng.normal(size=(90, 90, 2)), (0, 0), 1.5).transpose(2, 0, 1).astype(np.float32)
-    spectra = _Spectra.of(image, backend._radius_px(1.0))
+    spectra = Spectra.of(image, radius_px(ClassicalConfig(), 1.0))
     bev = [(rng.normal(size=(2, 37, 60)).astype(np.float32), np.ones((37, 60), bool), None)]  # the 1 m BEV grid
     headings = np.arange(0.0, 360.0, 5.0)
     full, full_h, _ = backend._sweep(spectra, bev, headings, 1.0)

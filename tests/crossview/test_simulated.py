@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from satsfm.cli import main
+from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import read_hypotheses
-from satsfm.crossview.pipeline import CrossviewConfig, run
+from satsfm.crossview.pipeline import run
+from satsfm.crossview.simulated import SimulatedConfig
 from satsfm.errors import SatsfmError
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.enu import LocalEnu
@@ -60,7 +62,8 @@ def _errors(hyps, truth, rank=0):
 def test_top1_errors_follow_the_noise_model(sim_site, tmp_path):
     root, truth = sim_site
     settings = {"outlier_rate": 0.3, "sigma_m": 3.0, "sigma_deg": 5.0, "topk_recall": 0.6}
-    hyps = run(root, tmp_path, CrossviewConfig(backend="simulated", top_k=5, seed=1, backend_settings=settings))
+    conf = CrossviewConfig(backend="simulated", top_k=5, seed=1, simulated=SimulatedConfig(**settings))
+    hyps = run(root, tmp_path, conf)
     assert hyps.meta["simulation"] is True
     errors = _errors(hyps, truth)
     good = np.array([(de, dn, dh) for de, dn, dh, st in errors.values() if st == "simulated true"])
@@ -86,7 +89,7 @@ def test_top1_errors_follow_the_noise_model(sim_site, tmp_path):
 def test_doppelganger_outliers_form_one_coherent_wrong_place(sim_site, tmp_path):
     root, truth = sim_site
     settings = {"outlier_rate": 0.0, "doppel_rate": 0.5, "sigma_m": 0.0, "sigma_deg": 0.0}
-    hyps = run(root, tmp_path, CrossviewConfig(backend="simulated", seed=2, backend_settings=settings))
+    hyps = run(root, tmp_path, CrossviewConfig(backend="simulated", seed=2, simulated=SimulatedConfig(**settings)))
     frame = hyps.frame
     mids = []
     for stem, im in hyps.images.items():
@@ -139,10 +142,10 @@ def test_bad_input(sim_site, tmp_path, capsys):
     root, _ = sim_site
     with pytest.raises(SatsfmError, match="unknown cross-view backend 'magic'"):
         run(root, tmp_path, CrossviewConfig(backend="magic"))
-    with pytest.raises(SatsfmError, match="has no setting sigma_mm"):
-        run(root, tmp_path, CrossviewConfig(backend="simulated", backend_settings={"sigma_mm": 3.0}))
+    with pytest.raises(SatsfmError, match="needs sigmas >= 0"):
+        run(root, tmp_path, CrossviewConfig(backend="simulated", simulated=SimulatedConfig(sigma_m=-3.0)))
     with pytest.raises(SatsfmError, match="rates must be"):
-        run(root, tmp_path, CrossviewConfig(backend="simulated", backend_settings={"outlier_rate": 1.5}))
+        run(root, tmp_path, CrossviewConfig(backend="simulated", simulated=SimulatedConfig(outlier_rate=1.5)))
     bare = tmp_path / "bare"
     (bare / "ground").mkdir(parents=True)
     cv2.imwrite(str(bare / "ground" / "a.png"), np.zeros((4, 4, 3), np.uint8))

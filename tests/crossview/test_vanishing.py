@@ -2,7 +2,9 @@ import cv2
 import numpy as np
 
 from satsfm.crossview.backends import Query, make_backend
-from satsfm.crossview.pipeline import CrossviewConfig, search_area
+from satsfm.crossview.classical import ClassicalConfig
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.pipeline import search_area
 from satsfm.crossview.vanishing import estimate_vertical
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, pitch_roll_from_up
 from satsfm.io.site import load_site
@@ -43,7 +45,7 @@ def test_without_sfm_the_vanishing_point_localizes_views_the_pitch_search_misses
     area = search_area(site, CrossviewConfig())
     within = {}
     for vanishing_point in (True, False):
-        backend = make_backend("classical", vanishing_point=vanishing_point)
+        backend = make_backend(CrossviewConfig(classical=ClassicalConfig(vanishing_point=vanishing_point)))
         errors_m = []
         for path in site.image_paths:
             meta = read_metadata(site.reference_paths[path.stem])

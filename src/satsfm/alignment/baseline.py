@@ -37,8 +37,8 @@ def baseline_poses(submodels: list[Submodel], recs: dict[int, pycolmap.Reconstru
             continue
         images = [rec.find_image_with_name(n) for n in names]
         centres = np.array([im.projection_center() for im in images])
-        targets = np.array([[hyps.images[Path(n).stem].top.east_m, hyps.images[Path(n).stem].top.north_m]
-                            for n in names])  # fmt: skip
+        tops = [hyps.images[Path(n).stem].hypotheses[0] for n in names]
+        targets = np.array([[top.east_m, top.north_m] for top in tops])
         enu_from_model = robust_sim3_to_xy(centres, targets, threshold_m)
         if enu_from_model is None:
             continue

@@ -52,7 +52,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     poses: dict[str, ImagePose] = {}
     placed: list[PlacedPart] = []
     untrusted: set[str] = set()  # outliers not carried: their submodel's up is not trusted
-    consensus_records, part_records = [], []
+    consensus_records: list[dict] = []
+    part_records: list[dict] = []
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
         q = np.array([im.xy for im in sub.images])

@@ -53,6 +53,7 @@ def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.n
     """(scale, 3x3 rotation, translation) taking levelled coordinates to ENU: the part's 4-DoF
     similarity, and heights put so that the median camera stands ``CAMERA_HEIGHT_M`` above ENU up = 0."""
     sim = part.similarity
+    assert sim is not None  # only aligned parts are placed
     rotation = np.eye(3)
     rotation[:2, :2] = sim.rotation  # clockwise by the yaw, about up
     up0 = CAMERA_HEIGHT_M - sim.scale * float(np.median(z_level))
@@ -84,6 +85,6 @@ def poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
 def fallback_pose(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
     """An image's top-1 cross-view hypothesis as its pose, at half its confidence, with why."""
     im = hyps.images[stem]
-    top = im.top
+    top = im.hypotheses[0]  # every image has one, a fallback at least
     return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, im.top_cam_from_enu(), 0.5 * im.confidence,
                      f"crossview-fallback: {reason}", None, None)  # fmt: skip

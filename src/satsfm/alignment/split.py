@@ -31,17 +31,21 @@ from satsfm.geo.similarity import Similarity
 
 @dataclass(frozen=True)
 class AlignConfig:
+    """How submodels are aligned, split and judged."""
+
     outlier_threshold_m: float = 15.0
+    """An image none of whose hypotheses lies within this of where the similarity puts it is an outlier."""
     min_outliers_to_split: int = 3
+    """A submodel with at least this many outliers is split (module docstring)."""
     min_part_inliers: int = 6
+    """A weak submodel coherent on at least this many images ..."""
     min_part_inlier_fraction: float = 0.08
-    """A submodel whose consensus is weak overall but has ``max(min_part_inliers, min_part_inlier_fraction
-    * N)`` inliers is judged on them alone. Chance agreement stays below: with every hypothesis wrong
-    (uniform over 300 m, a third of the headings agreeing with the rotation), 30 draws gave at most 4
-    inliers of 40 images and 6 of 100."""
+    """... and this fraction of its N (``max`` of the two) is judged on them alone (chance agreement stays
+    below it)."""
     max_part_scale_ratio: float = 1.1
     """A split-off part whose own scale differs from its parent's by more than this keeps the parent's."""
     max_depth: int = 4
+    """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
 
 
@@ -83,6 +87,7 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
         return [AlignedPart(path, images, result.similarity, result.confidence, result.reason,
                             np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
+    assert sim is not None  # a reliable consensus has one
     # per image, the distance to its nearest hypothesis with a heading that agrees
     residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg).min(axis=1)
     outlier = residual > conf.outlier_threshold_m

@@ -69,7 +69,7 @@ class ExifCamera:
 
 def _number(value: object) -> float | None:
     try:
-        number = float(value[0]) / float(value[1]) if isinstance(value, tuple) else float(value)  # type: ignore[index, arg-type]
+        number = float(value[0]) / float(value[1]) if isinstance(value, tuple) else float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError, ZeroDivisionError, IndexError):
         return None
     return number if np.isfinite(number) else None

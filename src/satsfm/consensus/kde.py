@@ -39,29 +39,36 @@ from satsfm.geo.similarity import Similarity, fit_similarity
 
 @dataclass(frozen=True)
 class ConsensusConfig:
+    """The KDE consensus's bandwidths, thresholds and candidates (module docstring)."""
+
     rotation_bandwidth_deg: float = 5.0
+    """Bandwidth of the rotation KDE, deg."""
     log_scale_bandwidth: float = 0.03
+    """Bandwidth of the scale KDE over log scale."""
     origin_bandwidth_m: float = 3.0
+    """Bandwidth of the origin KDE, m."""
     inlier_delta_m: float = 10.0
     """A hypothesis within this of the consensus (or of the refined fit) is an inlier."""
     min_confidence: float = 0.25
+    """Below this confidence a submodel is unreliable ..."""
     min_inliers: int = 3
+    """... and with fewer inliers than this."""
     max_scale_pairs: int = 20000
+    """At most this many image pairs vote for the scale (a seeded sample)."""
     rotation_candidates: int = 3
     """The highest modes of the rotation KDE each tried (with their scale candidates): on streets that
-    cross at right angles, hypotheses turned by 90 deg can outweigh the right ones (two-zones, a 7-image
-    submodel: 7.1 against 6.0 votes, 5 of its 7 images with a right hypothesis)."""
+    cross at right angles, hypotheses turned by 90 deg can outweigh the right ones."""
     rotation_min_fraction: float = 0.5
     """... if their density is at least this fraction of the highest."""
     scale_candidates: int = 16
     """The highest modes of the scale KDE each tried for the origin, the one gathering the most images
-    winning: with few right hypotheses among many wrong ones, pairs of wrong ones outvote the scale (in
-    10 simulated walks of 40 images with 8 right, the highest mode alone failed all 10, 8 modes 3, 16
-    modes none)."""
+    winning: with few right hypotheses among many wrong ones, pairs of wrong ones outvote the scale."""
     refine_iterations: int = 3
+    """Rounds of the least-squares refinement with the inliers chosen anew."""
     rank_weight_decay: float = 0.8
     """Hypothesis k (0 = top-1) votes with weight ``decay ** k``."""
     seed: int = 0
+    """Seed of the scale votes' sample."""
 
 
 @dataclass(frozen=True)
@@ -228,7 +235,8 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     # origin gathers the most images wins
     phi = wrap_deg(np.where(valid, h - alpha[:, None], 0.0))
     spread = float(np.sqrt(((q[np.isfinite(q).all(axis=1)] - np.nanmean(q, axis=0)) ** 2).sum(axis=1).mean()))
-    best, failure = None, ""
+    best: tuple | None = None
+    failure = ""
     for phi_c, density_c in _circular_modes_deg(phi[valid], weights[valid], conf.rotation_bandwidth_deg,
                                                 conf.rotation_candidates, conf.rotation_min_fraction):  # fmt: skip
         agree_c = valid & (np.abs(wrap_deg(phi - phi_c)) <= 3 * conf.rotation_bandwidth_deg)
@@ -247,6 +255,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     if best is None:
         return _failed(n, failure)
     _, phi_star, rotation_density, agree, s_star, t = best
+    assert isinstance(t, np.ndarray)
     origin = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
     dist = np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf)
     chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
@@ -262,9 +271,9 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         chosen = np.where(residual.min(axis=1) <= conf.inlier_delta_m, residual.argmin(axis=1), -1)
 
     # 5. confidence at the refined consensus
-    residual = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
-    support = np.where(valid, weights * np.exp(-0.5 * (residual / conf.origin_bandwidth_m) ** 2), 0.0)
-    confidence = float(support.max(axis=1).sum() / n)
+    distance = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
+    backing = np.where(valid, weights * np.exp(-0.5 * (distance / conf.origin_bandwidth_m) ** 2), 0.0)
+    confidence = float(backing.max(axis=1).sum() / n)
     n_inliers = int((chosen >= 0).sum())
     reliable = confidence >= conf.min_confidence and n_inliers >= conf.min_inliers
     reason = "ok" if reliable else (

@@ -2,19 +2,17 @@
 
 A backend turns one :class:`Query` (a ground image, what is known about its camera) into ranked
 hypotheses against the site's satellite cells (:class:`SearchArea`), and a site's queries all at once
-(``localize_all``: where what some images show helps the others; else :func:`localize_each`). Backends
-register under a name (``@register("classical")``) and are built by :func:`make_backend` from the
-stage's config.
+(``localize_all``: where what some images show helps the others; else :func:`localize_each`). Each
+is built by :func:`make_backend` from the stage's config, which holds its settings.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -24,6 +22,9 @@ from satsfm.errors import SatsfmError
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.wriva import WrivaIntrinsics
+
+if TYPE_CHECKING:
+    from satsfm.crossview.config import CrossviewConfig
 
 
 @dataclass(frozen=True)
@@ -78,9 +79,10 @@ class SearchArea:
 
 
 class Backend(Protocol):
-    """Keeps every constructor setting as an attribute of the same name (``backend_settings`` reads them)."""
+    """A backend: built from the stage's config (``make_backend``), it localises a site's queries."""
 
     name: str
+    simulation: bool
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
 
@@ -101,35 +103,20 @@ def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea,
     return results
 
 
-def backend_settings(backend: Backend) -> dict:
-    """What a backend was built with, and whether it is a simulation (recorded with its hypotheses)."""
-    settings = {name: getattr(backend, name) for name in inspect.signature(type(backend)).parameters}
-    return {"simulation": bool(getattr(backend, "simulation", False)), **settings}
+def backend_settings(conf: CrossviewConfig) -> dict:
+    """What the chosen backend runs with, and whether it is a simulation (recorded with its hypotheses)."""
+    section = conf.backend_conf()
+    settings = {} if section is None else asdict(section)
+    return {"simulation": conf.backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}
 
 
-_REGISTRY: dict[str, Callable[..., Backend]] = {}
+def make_backend(conf: CrossviewConfig) -> Backend:
+    """The backend ``conf.backend`` names, with its settings; a one-line error for an unknown one."""
+    from satsfm.crossview.classical import ClassicalBackend
+    from satsfm.crossview.simulated import SimulatedBackend
 
-
-def register(name: str) -> Callable:
-    def decorate(factory: Callable[..., Backend]) -> Callable[..., Backend]:
-        _REGISTRY[name] = factory
-        return factory
-
-    return decorate
-
-
-def make_backend(name: str, **settings) -> Backend:
-    _load_builtin()
-    if name not in _REGISTRY:
-        raise SatsfmError(f"unknown cross-view backend {name!r} (known: {', '.join(sorted(_REGISTRY))})")
-    factory = _REGISTRY[name]
-    accepted = inspect.signature(factory).parameters
-    unknown = sorted(set(settings) - set(accepted))
-    if unknown:
-        raise SatsfmError(f"cross-view backend {name!r} has no setting {', '.join(unknown)} "
-                          f"(it takes: {', '.join(accepted)})")  # fmt: skip
-    return factory(**settings)
-
-
-def _load_builtin() -> None:
-    from satsfm.crossview import classical, simulated  # noqa: F401  (they register themselves)
+    if conf.backend == "classical":
+        return ClassicalBackend(conf.top_k, conf.seed, conf.classical)
+    if conf.backend == "simulated":
+        return SimulatedBackend(conf.top_k, conf.seed, conf.simulated)
+    raise SatsfmError(f"unknown cross-view backend {conf.backend!r} (known: classical, simulated)")

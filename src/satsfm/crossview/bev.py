@@ -188,9 +188,8 @@ def ground_mask(image_bgr: np.ndarray, K: np.ndarray, pitch_deg: float, roll_deg
     below[above] = -np.inf
     top = np.argmax(below, axis=0)
     top = np.where(below[top, np.arange(work_width)] > 0, top, work_height)
-    mask = (rows >= top[None, :]).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    mask = cv2.morphologyEx((rows >= top[None, :]).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return np.asarray(cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST) > 0)
 
 
 def with_ground_rows(mask: np.ndarray, ground_rows: np.ndarray, K: np.ndarray, pitch_deg: float,

@@ -52,7 +52,7 @@ class ImageHypotheses:
 
     def top_cam_from_enu(self) -> np.ndarray:
         """The camera rotation the top-1 hypothesis stands for: its heading, the image's pitch, no roll."""
-        return cam_from_enu_from_heading_pitch_roll(self.top.heading_deg, self.pitch_deg, 0.0)
+        return cam_from_enu_from_heading_pitch_roll(self.hypotheses[0].heading_deg, self.pitch_deg, 0.0)
 
 
 @dataclass(frozen=True)

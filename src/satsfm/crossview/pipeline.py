@@ -20,7 +20,7 @@ import shutil
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from satsfm.camera.prior import NO_PRIOR, read_image_cameras
 from satsfm.crossview.backends import Query, SearchArea, backend_settings, make_backend
+from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
@@ -40,20 +41,6 @@ from satsfm.sfm.submodel import Submodel, gravity_pitch_roll_deg, intrinsics_of_
 log = logging.getLogger(__name__)
 
 _INTRINSIC_FLOATS = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "p1", "p2")
-
-
-@dataclass(frozen=True)
-class CrossviewConfig:
-    backend: str = "classical"
-    top_k: int = 5
-    cell_m: float = 70.0
-    overlap: float = 0.5
-    seed: int = 0
-    backend_settings: dict = field(default_factory=dict)
-    """Passed to the backend (e.g. the simulated backend's outlier_rate, sigma_m, ...)."""
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def search_area(site: Site, conf: CrossviewConfig) -> SearchArea:
@@ -121,11 +108,11 @@ def run(
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
     queries = image_queries(site, submodels, calibration)
-    backend = make_backend(conf.backend, top_k=conf.top_k, seed=conf.seed, **conf.backend_settings)
+    backend = make_backend(conf)
     # every setting the backend runs with, its defaults too (hypotheses of another version are not reused),
     # as JSON reads it back (tuples as lists)
     settings = json.loads(json.dumps({
-        "site": str(site.root.resolve()), "crossview": conf.to_dict(), "backend": backend_settings(backend),
+        "site": str(site.root.resolve()), "crossview": conf.to_dict(), "backend": backend_settings(conf),
         "queries_sha1": _queries_digest(queries)}))  # fmt: skip
     for folder in (cv_dir, *([Path(reuse_from) / "crossview"] if reuse_from is not None else [])):
         if (folder / "hypotheses.json").exists() and (folder / "config.json").exists() \

@@ -24,7 +24,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pyproj
 
-from satsfm.crossview.backends import Query, SearchArea, localize_each, register
+from satsfm.crossview.backends import Query, SearchArea, localize_each
+from satsfm.crossview.config import SimulatedConfig
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
@@ -66,20 +67,14 @@ def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> Similarit
     return rigid_motion(pivot, pivot, 180.0)
 
 
-@register(NAME)
 class SimulatedBackend:
     name = NAME
     simulation = True
 
-    def __init__(self, *, top_k: int = 5, outlier_rate: float = 0.2, doppel_rate: float = 0.0,
-                 sigma_m: float = 3.0, sigma_deg: float = 5.0, topk_recall: float = 0.5,
-                 seed: int = 0) -> None:  # fmt: skip
-        if not (0 <= outlier_rate <= 1 and 0 <= doppel_rate <= 1 and outlier_rate + doppel_rate <= 1):
-            raise SatsfmError("simulated backend: outlier and doppelganger rates must be in [0, 1] and sum to <= 1")
-        if top_k < 1 or sigma_m < 0 or sigma_deg < 0 or not 0 <= topk_recall <= 1:
-            raise SatsfmError("simulated backend: needs top_k >= 1, sigmas >= 0 and topk_recall in [0, 1]")
-        self.top_k, self.outlier_rate, self.doppel_rate = top_k, outlier_rate, doppel_rate
-        self.sigma_m, self.sigma_deg, self.topk_recall, self.seed = sigma_m, sigma_deg, topk_recall, seed
+    def __init__(self, top_k: int, seed: int, conf: SimulatedConfig) -> None:
+        if top_k < 1:
+            raise SatsfmError("simulated backend: needs top_k >= 1")
+        self.top_k, self.seed, self.conf = top_k, seed, conf.validated()
         self._motion: Similarity | None = None
         self._truth: dict[str, WrivaExtrinsics] = {}
 
@@ -112,19 +107,23 @@ class SimulatedBackend:
             return rng.uniform(e_min, e_max), rng.uniform(n_min, n_max), rng.uniform(-180, 180)
 
         def noisy(e: float, n: float, h: float) -> tuple[float, float, float]:
-            return e + rng.normal(0, self.sigma_m), n + rng.normal(0, self.sigma_m), h + rng.normal(0, self.sigma_deg)
+            return (
+                e + rng.normal(0, self.conf.sigma_m),
+                n + rng.normal(0, self.conf.sigma_m),
+                h + rng.normal(0, self.conf.sigma_deg),
+            )
 
         u = rng.uniform()
         truth = noisy(float(east), float(north), heading)
-        if u < self.outlier_rate:
+        if u < self.conf.outlier_rate:
             kind, poses = "uniform-outlier", [uniform()]
-        elif u < self.outlier_rate + self.doppel_rate:
+        elif u < self.conf.outlier_rate + self.conf.doppel_rate:
             x, y = self._motion.apply(np.array([east, north], float))
             kind, poses = "doppelganger-outlier", [noisy(float(x), float(y), float(self._motion.heading_deg(heading)))]
         else:
             kind, poses = "true", [truth]
         rest = [uniform() for _ in range(self.top_k - 1)]
-        if kind != "true" and rest and rng.uniform() < self.topk_recall:
+        if kind != "true" and rest and rng.uniform() < self.conf.topk_recall:
             rest[int(rng.integers(len(rest)))] = truth
         poses += rest
         scores = np.sort(rng.uniform(0, 1, len(poses)))[::-1]

@@ -50,7 +50,7 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
     colours = {p: plt.cm.tab10(k % 10) for k, p in enumerate(parts)}
     colour = [colours.get(p["part"], (0.6, 0.6, 0.6, 1.0)) for p in props]
     ticks = np.stack([np.c_[col, row], np.c_[col + 12 * np.sin(heading), row - 12 * np.cos(heading)]], axis=1)
-    ax.add_collection(LineCollection(ticks, colors=colour, linewidths=1))
+    ax.add_collection(LineCollection(list(ticks), colors=colour, linewidths=1))
     ax.scatter(col, row, s=9, c=colour, zorder=3)
     known = [i for i, p in enumerate(props) if p["stem"] in truth]
     if known:
@@ -59,7 +59,7 @@ def _map_png(site_dir: Path, cameras: dict) -> bytes:
         tc, tr = (np.asarray(v, float) for v in raster.pixel_from_lat_lon(true_lat, true_lon))
         ax.plot(tc, tr, "x", color="black", ms=4, ls="none")
         joins = np.stack([np.c_[col[known], row[known]], np.c_[tc, tr]], axis=1)
-        ax.add_collection(LineCollection(joins, colors="black", linewidths=0.4, alpha=0.6))
+        ax.add_collection(LineCollection(list(joins), colors="black", linewidths=0.4, alpha=0.6))
     for p in parts:
         ax.plot([], [], "o", color=colours[p], label=f"part {p}")
     ax.plot([], [], "o", color=(0.6, 0.6, 0.6), label="cross-view fallback")
@@ -82,7 +82,8 @@ def _cells(row: str, tag: str) -> str:
 
 def _markdown_to_html(text: str) -> str:
     """The evaluation's tables.md (headings, pipe tables, paragraphs) as HTML."""
-    out, rows = [], []
+    out: list[str] = []
+    rows: list[str] = []
 
     def flush() -> None:
         if rows:
@@ -126,10 +127,11 @@ def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
     sections.append(
         "<h2>Images</h2><p>" + ", ".join(f"{n} {html.escape(s)}" for s, n in sorted(statuses.items())) + "</p>"
     )
-    for name in ("summary.json", "config.json"):
-        if (out_dir / name).exists():
-            text = json.dumps(read_json_object(out_dir / name), indent=2)
-            sections.append(f"<h2>{name}</h2><pre>{html.escape(text)}</pre>")
+    if (out_dir / "summary.json").exists():
+        text = json.dumps(read_json_object(out_dir / "summary.json"), indent=2)
+        sections.append(f"<h2>summary.json</h2><pre>{html.escape(text)}</pre>")
+    if (out_dir / "config.toml").exists():
+        sections.append(f"<h2>config.toml</h2><pre>{html.escape((out_dir / 'config.toml').read_text())}</pre>")
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>satsfm report</title><style>"
             "body{font-family:sans-serif;max-width:1000px;margin:auto}img{max-width:100%}"
             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"

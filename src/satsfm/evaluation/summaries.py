@@ -27,6 +27,7 @@ import csv
 import logging
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -92,7 +93,7 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     valid_threshold_m = alignment["config"]["outlier_threshold_m"]
 
     aligned = {s: p for s, p in final.items() if status_kind(p.status).startswith("aligned")}
-    robust = {s: aligned.get(s, top1.get(s)) for s in final if s in aligned or s in top1}
+    robust = {s: aligned[s] if s in aligned else top1[s] for s in final if s in aligned or s in top1}
     faildet = {s: p for s, p in final.items() if status_kind(p.status) == "aligned"}
     valid = []
     for stem, pose in aligned.items():
@@ -117,15 +118,17 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     merged_parts = {p["part"] for p in alignment["parts"] if p["similarity"] is not None and
                     (p["reason"] == "ok" or p["inherited"])}  # fmt: skip
 
-    summary = {
+    final_score = scores["final"]
+    assert final_score is not None  # every reference image has a final prediction to score
+    summary: dict[str, Any] = {
         "site": site.name,
         "simulation": bool(alignment.get("simulation")),
         "median_error_m": {k: _median(scores[k]) for k in ("ours", "robust", "faildet", "sfm_valid", "sfm_all",
                                                            "satgnd_valid")},
         "median_heading_error_deg": {k: _median(scores[k], heading=True) for k in ("ours", "robust", "faildet")},
-        "p90_error_m": scores["final"].p90_error_m,
-        "p90_heading_error_deg": scores["final"].p90_heading_error_deg,
-        "fraction_within_5m": scores["final"].fraction_within_5m,
+        "p90_error_m": final_score.p90_error_m,
+        "p90_heading_error_deg": final_score.p90_heading_error_deg,
+        "fraction_within_5m": final_score.fraction_within_5m,
         "fraction_within_5m_ours": scores["ours"].fraction_within_5m if scores["ours"] else None,
         "images": {"input": len(site.image_paths), "sfm_registered": sfm_summary["num_registered"],
                    "valid_satgnd": len(valid), "submitted": len(final), "faildet": len(faildet)},
@@ -189,15 +192,16 @@ def tables_markdown(s: dict) -> str:
 
 def _write_per_image(path: Path, scores: dict[str, CvglScore | None], final: Mapping[str, Prediction]) -> None:
     columns = ["ours", "robust", "faildet", "baseline", "final"]
-    errors = {k: {i.stem: i for i in scores[k].per_image} if scores[k] else {} for k in columns}
+    errors = {k: {i.stem: i for i in score.per_image} if (score := scores[k]) else {} for k in columns}
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["stem", "status", "confidence"] + [f"{k}_{q}" for k in columns for q in ("m", "deg")])
         for stem in sorted(final):
             row = [stem, final[stem].status, final[stem].confidence]
             for k in columns:
-                score = errors[k].get(stem)
-                row += [score.error_m if score else "", score.heading_error_deg if score else ""]
+                image_score = errors[k].get(stem)
+                row += ["" if image_score is None else image_score.error_m,
+                        "" if image_score is None else image_score.heading_error_deg]  # fmt: skip
             writer.writerow(row)
 
 

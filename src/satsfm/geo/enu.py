@@ -35,7 +35,7 @@ class LocalEnu:
         """A frame about the mean of geodetic points (longitudes averaged on the circle)."""
         lat = np.asarray(lat_deg, dtype=float)
         mean_lon_deg = mean_angle_deg(lon_deg)
-        mean_alt_m = 0.0 if alt_m is None else float(np.mean(alt_m))
+        mean_alt_m = 0.0 if alt_m is None else float(np.mean(np.asarray(alt_m, dtype=float)))
         return cls(float(lat.mean()), mean_lon_deg, mean_alt_m)
 
     @cached_property

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from satsfm.geo.angles import wrap_deg
 from satsfm.geo.orientation import rot_z_deg
@@ -33,10 +35,10 @@ class Similarity:
         """The clockwise turn about the vertical (of a 2-D rotation, or the z part of a 3-D one)."""
         return float(np.degrees(np.arctan2(self.rotation[0, 1], self.rotation[0, 0])))
 
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        return self.scale * np.asarray(points) @ self.rotation.T + self.translation
+    def apply(self, points: np.ndarray | list[float]) -> np.ndarray:
+        return np.asarray(self.scale * np.asarray(points) @ self.rotation.T + self.translation)
 
-    def heading_deg(self, heading_src_deg: np.ndarray) -> np.ndarray:
+    def heading_deg(self, heading_src_deg: ArrayLike) -> Any:
         """Headings (clockwise) of ``src`` directions in ``dst``, wrapped to [-180, 180)."""
         return wrap_deg(np.asarray(heading_src_deg) + self.yaw_deg)
 
@@ -76,5 +78,5 @@ def robust_sim3d(src_xyz: np.ndarray, dst_xyz: np.ndarray, max_error: float, see
     result = pycolmap.estimate_sim3d_robust(np.asarray(src_xyz, float), np.asarray(dst_xyz, float), options)
     if result is None:
         return None
-    tgt_from_src = result["tgt_from_src"]
+    tgt_from_src = result["tgt_from_src"]  # type: ignore[index]  # a dict in pycolmap 4.2, typed as Sim3d
     return Similarity(float(tgt_from_src.scale), tgt_from_src.rotation.matrix(), np.asarray(tgt_from_src.translation))

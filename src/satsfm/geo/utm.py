@@ -8,6 +8,7 @@ A direction with grid azimuth ``b`` has true azimuth ``b + gamma_deg``.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import pyproj
@@ -40,7 +41,7 @@ def _proj(crs_wkt: str) -> pyproj.Proj:
     return pyproj.Proj(pyproj.CRS.from_wkt(crs_wkt))
 
 
-def meridian_convergence_deg(crs: pyproj.CRS, lat_deg: ArrayLike, lon_deg: ArrayLike) -> np.ndarray | float:
+def meridian_convergence_deg(crs: pyproj.CRS, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Any:
     """Meridian convergence of a projected CRS at geodetic points (degrees, see module docstring)."""
     crs = pyproj.CRS.from_user_input(crs)
     if not crs.is_projected:

@@ -124,6 +124,8 @@ def read_prediction(path: str | Path) -> Prediction:
     lat, lon, heading, pitch, confidence = (
         json_number(data.get(k), f"{path}: {k}") for k in ("lat", "lon", "heading", "pitch", "confidence")
     )
+    if lat is None or lon is None:
+        raise SatsfmError(f"prediction {path} has a null lat or lon")
     status = data.get("status")
     return Prediction(path.stem, lat, lon, heading, pitch, confidence, None if status is None else str(status))
 

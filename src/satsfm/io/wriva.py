@@ -43,7 +43,7 @@ class WrivaExtrinsics:
 
     def cam_from_enu(self, opk_frame: OpkFrame = "enu") -> np.ndarray:
         """OpenCV ``cam_from_enu`` rotation; with ``opk_frame="utm"`` the OPK is read as UTM-grid based."""
-        if not self.has_orientation:
+        if self.omega_deg is None or self.phi_deg is None or self.kappa_deg is None:
             raise ValueError("these extrinsics have no omega/phi/kappa")
         cam_from_world = cam_from_enu_from_opk(self.omega_deg, self.phi_deg, self.kappa_deg)
         if opk_frame == "enu":
@@ -139,9 +139,12 @@ def intrinsics_from_dict(intr: Mapping[str, Any], where: str = "intrinsics") -> 
     cy = val["cy"] if val["cy"] is not None else None if height is None else height / 2.0
     if cx is None or cy is None:
         return None
+    fx = val["fx"]
+    if fx is None:
+        return None
     return WrivaIntrinsics(
-        fx=val["fx"],
-        fy=val["fy"] if val["fy"] is not None else val["fx"],
+        fx=fx,
+        fy=val["fy"] if val["fy"] is not None else fx,
         cx=cx,
         cy=cy,
         width=width,
@@ -155,7 +158,8 @@ def metadata_from_dict(data: Mapping[str, Any], where: str = "metadata") -> Wriv
     extrinsics = None
     lat_lon = _find_lat_lon(data)
     if lat_lon is not None:
-        ext = data.get("extrinsics") if isinstance(data.get("extrinsics"), Mapping) else {}
+        ext_section = data.get("extrinsics")
+        ext: Mapping[str, Any] = ext_section if isinstance(ext_section, Mapping) else {}
         lat, lon = (json_number(v, f"{where}: {k}") for v, k in zip(lat_lon, ("lat", "lon"), strict=True))
         if lat is not None and lon is not None:
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):

@@ -68,6 +68,7 @@ class CameraSpec:
     @classmethod
     def from_wriva(cls, k: WrivaIntrinsics, *, fixed: bool = False, prior_focal: bool = True) -> CameraSpec:
         cx, cy = k.cx + 0.5, k.cy + 0.5  # OpenCV -> COLMAP pixel centres (docs/conventions.md)
+        params: tuple[float, ...]
         if k.k1 == k.k2 == k.k3 == k.p1 == k.p2 == 0.0:
             model, params = "PINHOLE", (k.fx, k.fy, cx, cy)
         elif k.k3 == 0.0:
@@ -282,7 +283,7 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: in
         calibrated = {}
         for camera in db.read_all_cameras():
             if camera.camera_id in refined:
-                camera.params = rec.cameras[camera.camera_id].params
+                camera.params = rec.cameras[camera.camera_id].params  # type: ignore[assignment]
                 db.update_camera(camera)
                 calibrated[camera.camera_id] = [float(v) for v in camera.params]
         return calibrated

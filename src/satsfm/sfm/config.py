@@ -42,34 +42,43 @@ class SfmConfig:
     geo_vote_radius_m: float = 30.0
     """... and this distance."""
     max_image_size: int = 1600
+    """Images are downsized to this longest side for SIFT, px."""
     max_num_features: int = 8192
+    """SIFT features kept per image."""
     num_threads: int = 2
     """Feature extraction and matching (each image or pair on one thread: results do not depend on it)."""
     mapping_num_threads: int = 1
     """Mapping and bundle adjustment. With two threads Ceres sums in a scheduling-dependent order, which an
     incremental mapper can grow into different models; one thread gives the same models run to run."""
     min_num_inliers: int = 30
-    """Verification: COLMAP's default 15 lets random pairs through (sfm_notes.md)."""
+    """Verification: a pair needs this many inliers (COLMAP's default 15 lets random pairs through) ..."""
     min_inlier_ratio: float = 0.6
+    """... and at least this fraction of the raw matches as inliers."""
     ransac_max_trials: int = 1000
     """Verification dominates matching; 1000 trials gives the same inliers 3x faster."""
     doppelganger: str = "geo"
     """Doppelganger pruning: geo (cut edges between images that priors, checked by their neighbours, put far
     apart or turned; a no-op without priors) | none. See ``satsfm.sfm.doppelganger``."""
     min_model_size: int = 3
+    """Models of fewer registered images are dropped."""
     init_min_num_inliers: int = 50
+    """Initial pair: at least this many inliers ..."""
     init_min_tri_angle_deg: float = 8.0
+    """... this triangulation angle ..."""
     init_max_forward_motion: float = 0.99
-    """Initial pair: COLMAP's defaults (100 inliers, 16 deg, 0.95) fail to start forward-walking sequences."""
+    """... and at most this forward motion (COLMAP's defaults, 100 inliers, 16 deg and 0.95, fail to start
+    forward-walking sequences)."""
     abs_pose_min_num_inliers: int = 12
+    """Registration of a new image: at least this many 2D-3D inliers ..."""
     abs_pose_min_inlier_ratio: float = 0.15
-    """Registration of a new image (COLMAP: 30 inliers at ratio 0.25): verified pairs already have >= 30
-    inliers at ratio 0.6, and where a walk turns a corner the next image sees few triangulated points."""
+    """... at this ratio (COLMAP: 30 at 0.25; verified pairs already have >= 30 inliers at ratio 0.6, and
+    where a walk turns a corner the next image sees few triangulated points)."""
     self_calibrate: bool = True
     """Cameras not calibrated by the user: map once with their EXIF prior (or guess) fixed, refine their
     focal length and distortion, then the principal point of each seen by 3 or more views, on the largest
     model by bundle adjustment (``sfm.colmap.self_calibrate``), then map again with them."""
     seed: int = 0
+    """Seed of VLAD's clustering, verification's RANSAC and the mapper."""
 
     def validated(self) -> SfmConfig:
         if self.doppelganger not in DOPPELGANGER_METHODS:

@@ -86,7 +86,7 @@ def camera_groups(cameras: Mapping[str, ImageCamera]) -> list[tuple[colmap.Camer
     specs: dict[tuple, colmap.CameraSpec] = {}
     for name, camera in cameras.items():
         width, height = camera.size
-        if camera.calibrated:
+        if camera.calibrated and camera.intrinsics is not None:
             spec = colmap.CameraSpec.from_wriva(camera.intrinsics, fixed=True)
             key: tuple = ("calibration", spec)
         elif camera.intrinsics is not None:

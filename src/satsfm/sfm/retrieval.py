@@ -56,7 +56,7 @@ class Vlad:
         residuals /= np.maximum(np.linalg.norm(residuals, axis=1, keepdims=True), 1e-12)  # intra-normalisation
         v = residuals.ravel()
         v = np.sign(v) * np.sqrt(np.abs(v))
-        return (v / max(np.linalg.norm(v), 1e-12)).astype(np.float32)
+        return (v / max(float(np.linalg.norm(v)), 1e-12)).astype(np.float32)
 
 
 def _nearest(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 from satsfm.errors import SatsfmError
 from satsfm.synthetic.ortho import OrthoLook
@@ -37,7 +38,9 @@ class SynthConfig:
     width: int = 640
     """Image size and field of view of the single camera (``cameras`` 1)."""
     height: int = 480
+    """... its height, px ..."""
     hfov_deg: float = 70.0
+    """... and its horizontal field of view."""
     device_hfov_range_deg: tuple[float, float] = (50.0, 85.0)
     """With several devices: the range of their fields of view along the longer image side."""
     max_distortion_k1: float = 0.1
@@ -47,32 +50,46 @@ class SynthConfig:
     exif_strip_fraction: float = 0.0
     """Fraction of the images written without EXIF (no focal length to start SfM or the matcher from)."""
     camera_height_m: float = 1.6
+    """Mean height the devices are held at above the ground."""
     camera_height_jitter_m: float = 0.3
     """Each device is held ``camera_height_m`` +- this (uniform, drawn per device: the person carrying it)
     above the ground, each image of it 5 cm either way about that."""
     view_angle_deg: float = 45.0
     """Cameras look this far from the walking direction towards the block they walk around."""
     pitch_deg: float = -3.0
+    """Mean camera pitch (negative looks down)."""
     heading_jitter_deg: float = 4.0
+    """Each image's heading is the walk's plus the view angle +- this (uniform)."""
     pitch_jitter_deg: float = 7.0
     """Each image's pitch is ``pitch_deg`` +- this (uniform)."""
     roll_jitter_deg: float = 1.5
+    """Each image's roll is +- this (uniform)."""
     lateral_jitter_m: float = 0.3
+    """Each camera stands +- this across the walking line (uniform)."""
     half_extent_m: float = 150.0
     """The site (and its ortho) covers [-half_extent, half_extent]^2 metres about the centre."""
     gsd_m: float = 0.5
     """Ortho ground sample distance."""
     ground_texel_m: float = 0.1
+    """Texel size of the ground texture."""
     facade_texel_m: float = 0.04
+    """Texel size of the facade textures."""
     center_lat_deg: float = 39.1624
+    """Latitude of the site's centre (WGS84) ..."""
     center_lon_deg: float = -76.8924
+    """... and its longitude."""
     ground_alt_m: float = 20.0
     """Ellipsoidal height of the (flat) ground."""
     jpeg_quality: int = 92
+    """JPEG quality of the ground images."""
     sensor_noise_sigma: float = 2.0
+    """Gaussian sensor noise of the ground images, grey levels."""
     ortho: OrthoLook = field(default_factory=OrthoLook)
+    """How the ortho differs from the ground views."""
     ortho_date: str = "2025-01-23"
+    """The ortho's capture date (its file name)."""
     capture_date: str = "2025-03-14"
+    """The ground images' capture date (EXIF, names)."""
 
     @property
     def images(self) -> int:
@@ -146,5 +163,5 @@ class SynthConfig:
         if "rgb_gains" in look:
             look["rgb_gains"] = tuple(look["rgb_gains"])
         names = {f.name for f in fields(cls)} - {"ortho"}
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in names}
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in names}
         return cls(**values, ortho=OrthoLook(**look))

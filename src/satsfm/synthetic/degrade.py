@@ -17,8 +17,8 @@ def degrade(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
         quality = int(rng.integers(4, 10))
         ok, data = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, quality])
         assert ok
-        return cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    img = rgb.astype(np.float32)
+        return np.asarray(cv2.imdecode(data, cv2.IMREAD_UNCHANGED))
+    img = rgb.astype(np.float64)
     if kind == "overexposed":
         img = img * rng.uniform(1.9, 2.6) + 20.0
     elif kind == "underexposed":

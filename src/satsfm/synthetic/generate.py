@@ -76,7 +76,7 @@ def sample_cameras(conf: SynthConfig, layout: Layout) -> list[CameraSample]:
     counts = np.floor(conf.images * lengths / lengths.sum()).astype(int)
     counts[: conf.images - counts.sum()] += 1
     fraction = DEGRADED_FRACTION[conf.degraded_step] if conf.scenario == "degraded" else 0.0
-    samples = []
+    samples: list[CameraSample] = []
     for index, (loop, count) in enumerate(zip(layout.loops, counts, strict=True)):
         step = loop.length_m * conf.loop_fraction / count
         s = rng.uniform(0, step) + step * np.arange(count)

@@ -15,12 +15,19 @@ class OrthoLook:
     """How the satellite image differs from the ground views: another capture time and a worse sensor."""
 
     sun: Sun = Sun(azimuth_deg=205.0, elevation_deg=62.0)
+    """The sun at the ortho's capture (the ground views have another)."""
     rgb_gains: tuple[float, float, float] = (1.06, 0.98, 0.90)
+    """Colour balance of the satellite sensor."""
     gamma: float = 0.9
+    """Tone curve exponent."""
     blur_px: float = 0.7
+    """Gaussian blur of the ortho, px."""
     noise_sigma: float = 3.0
-    lean_deg: float = 0.0  # off-nadir lean: roofs displaced by height * tan(lean) ...
-    lean_azimuth_deg: float = 30.0  # ... towards this grid azimuth, with the walls in between showing
+    """Gaussian sensor noise, grey levels."""
+    lean_deg: float = 0.0
+    """Off-nadir lean: roofs displaced by height * tan(lean) ..."""
+    lean_azimuth_deg: float = 30.0
+    """... towards this grid azimuth, with the walls in between showing."""
 
 
 def render_ortho(scene: Scene, look: OrthoLook, gsd_m: float, rng: np.random.Generator) -> np.ndarray:

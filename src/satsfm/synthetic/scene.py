@@ -91,8 +91,10 @@ class Loop:
 
 @dataclass(frozen=True)
 class Sun:
-    azimuth_deg: float = 145.0  # clockwise from grid north
+    azimuth_deg: float = 145.0
+    """Clockwise from grid north."""
     elevation_deg: float = 50.0
+    """Above the horizon."""
 
     @property
     def direction(self) -> np.ndarray:
@@ -225,8 +227,7 @@ class Scene:
             pts = np.vstack([foot, foot + b.height * shift])
             hull = cv2.convexHull(((pts + [he, -he]) * [1, -1] / texel_m - 0.5).astype(np.float32))
             cv2.fillPoly(mask, [np.round(hull).astype(np.int32)], 1.0)
-        mask = cv2.GaussianBlur(mask, (0, 0), 2.0)
-        return 1.0 - 0.5 * mask
+        return 1.0 - 0.5 * cv2.GaussianBlur(mask, (0, 0), 2.0)
 
     @cached_property
     def detail(self) -> np.ndarray:

@@ -1,0 +1,42 @@
+"""The settings of ``satsfm run`` and ``satsfm demo``: each stage's config, nested, and the few of their own."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from satsfm.alignment.split import AlignConfig
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.sfm.config import SfmConfig
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every stage of ``satsfm run``."""
+
+    crossview: CrossviewConfig = field(default_factory=CrossviewConfig)
+    """The cross-view stage (``satsfm crossview``)."""
+    sfm: SfmConfig = field(default_factory=SfmConfig)
+    """The SfM stage (``satsfm sfm``)."""
+    align: AlignConfig = field(default_factory=AlignConfig)
+    """Consensus and alignment (``satsfm align``)."""
+    resolve_doppelgangers: bool = True
+    """SfM and cross-view twice: the first pass's top-1s prune SfM's doppelganger edges (module docstring)."""
+    priors_for_sfm: bool = False
+    """Cross-view first, without SfM gravity, its top-1s SfM's priors for spatial pairs and pruning."""
+    calibration: str | None = None
+    """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
+    from EXIF and SfM's self-calibration."""
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The demo: a synthetic campus walked half round, and everything run on it."""
+
+    images: int = 40
+    """Ground images."""
+    half_extent_m: float = 150.0
+    """The site's half size."""
+    seed: int = 0
+    """The site's seed (a tuning seed: the demo never uses a held-out one)."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """``satsfm run``'s settings."""
