@@ -3,10 +3,7 @@
 import json
 import re
 import shutil
-import subprocess
 
-import cv2
-import numpy as np
 import pytest
 
 from satsfm.cli import main
@@ -17,34 +14,45 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Table 2" in out and f"report: {tmp_path / 'run' / 'report.html'}" in out
     page = (tmp_path / "run" / "report.html").read_text()
-    assert page.startswith("<!DOCTYPE html>") and page.count('src="data:image/png;base64,') == 2
-    assert not re.search(r'(src|href)="(http|//)', page)  # nothing to fetch: the page stands alone
-    assert "Table 3" in page and "config.toml" in page
+    assert page.startswith("<!DOCTYPE html>") and 'id="report-data"' in page
+    markup = re.sub(r"<script.*?</script>", "", page, flags=re.S)  # Leaflet's code holds a link it never shows
+    assert not re.search(r'(src|href)="(http|//)', markup)  # nothing to fetch: the page stands alone
+    assert "Table 3" in page and "config.toml" in page and "Consensus per submodel" in page
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["eval"]["images"]["submitted"] == 10  # every image, localized or flagged
     assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}
     # a second demo reuses the site and every finished stage
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0
-    _check_renders_in_headless_chromium(tmp_path / "run" / "report.html", tmp_path / "report.png")
+    _explore_in_headless_chromium(tmp_path / "run" / "report.html", n_images=10)
 
 
-def _check_renders_in_headless_chromium(page, screenshot):
-    """A screenshot of the page in headless Chromium (Debian's package; .ci/run installs it where it can)
-    shows the satellite map: a colourful block under the title, not a blank or broken page."""
+def _explore_in_headless_chromium(page_path, n_images):
+    """The report in headless Chromium (Debian's package, driven by Playwright; .ci/run installs it where
+    it can): no console error, no network request, one marker per image, and a click on a marker shows
+    that camera's panel with its thumbnail and hypotheses."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         pytest.skip("no chromium on this machine: the render check needs it")
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={screenshot.parent / 'chromium-profile'}", "--hide-scrollbars",
-             "--window-size=1280,1600", f"--screenshot={screenshot}"]  # fmt: skip
-    subprocess.run([chromium, *flags, page.resolve().as_uri()], check=True, capture_output=True, timeout=120)
-    image = cv2.imread(str(screenshot))
-    assert image is not None and image.shape[:2] == (1600, 1280)
-    saturation = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)[..., 1]
-    coloured = saturation > 40  # the ortho and the cameras; text and tables are gray
-    rows = np.nonzero(coloured.mean(axis=1) > 0.3)[0]
-    assert len(rows) > 300, f"only {len(rows)} rows of the screenshot show the map"
+    from playwright.sync_api import sync_playwright
+
+    errors, requests = [], []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--disable-gpu"])
+        page = browser.new_page(viewport={"width": 1280, "height": 1000})
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("request", lambda r: requests.append(r.url) if not r.url.startswith(("data:", "file:")) else None)
+        page.goto(page_path.resolve().as_uri())
+        markers = page.locator("path.camera[data-stem]")
+        stems = markers.evaluate_all("els => els.map(e => e.getAttribute('data-stem'))")
+        assert len(stems) == n_images == len(set(stems))
+        markers.nth(3).click(force=True)
+        panel = page.locator("#panel")
+        assert panel.get_attribute("data-stem") == stems[3]
+        assert panel.locator("img.thumb").count() == 1 and panel.locator("tr").count() >= 2
+        assert stems[3] in panel.locator("h3.stem").inner_text()
+        browser.close()
+    assert errors == [] and requests == []
 
 
 @pytest.mark.slow

@@ -1,9 +1,14 @@
-"""``OUT/report.html``: one self-contained page (images inlined) a person can look at.
+"""``OUT/report.html``: one self-contained page a person explores, with nothing to fetch at view time.
 
-The satellite image with every estimated camera (a dot and a heading tick, coloured by the part of
-the submodel that placed it; grey for cross-view fallbacks) and, when known, the true cameras (black
-crosses, joined to their estimates); the evaluation tables and the error CDF; the run's config and
-timings.
+- A zoomable map (Leaflet 1.9.4, vendored in ``assets/`` with its BSD-2 licence and inlined): the
+  satellite image with every camera as a dot and a heading tick, coloured by the part of the submodel
+  that placed it (grey: a cross-view fallback), each marker's element carrying ``data-stem``; the true
+  cameras, when the site has them, as black crosses joined to their estimates. Clicking a camera shows
+  its thumbnail, status, confidence, part, error (when known) and its top-K hypotheses.
+- The paper's tables and the error CDF, from ``eval/summaries.json`` (when the run was evaluated).
+- The consensus per submodel as pictures: where each part put its images and where their top-1
+  hypotheses are, with each part's confidence and whether it was split off.
+- Every image's status, the run's timings and its resolved settings.
 """
 
 from __future__ import annotations
@@ -12,133 +17,279 @@ import base64
 import html
 import io
 import json
+import re
+from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from satsfm.crossview.hypotheses import read_hypotheses
+from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object
 from satsfm.io.site import load_site
 
-MAX_MAP_PX = 1600
+MAX_MAP_PX = 2048
+THUMBNAIL_PX = 200
+PART_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+                "#bcbd22", "#7f7f7f")  # fmt: skip
+FALLBACK_COLOUR = "#9e9e9e"
 
 
-def _png_data_uri(data: bytes) -> str:
-    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+def _data_uri(data: bytes, mime: str) -> str:
+    return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
 
 
-def _map_png(site_dir: Path, cameras: dict) -> bytes:
+def _jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb)).save(buffer, "JPEG", quality=quality)
+    return buffer.getvalue()
+
+
+def _asset(name: str) -> str:
+    return resources.files("satsfm.evaluation").joinpath("assets").joinpath(name).read_text(encoding="utf-8")
+
+
+def _thumbnail(path: Path) -> str | None:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.thumbnail((THUMBNAIL_PX, THUMBNAIL_PX))
+            return _data_uri(_jpeg(np.asarray(im.convert("RGB")), 80), "image/jpeg")
+    except OSError:
+        return None
+
+
+def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
+    """What the map draws, in the pixels of the site's first raster (row down): its image, the cameras,
+    their hypotheses and the truth."""
+    site = load_site(site_dir, require_rasters=True)
+    raster = GeoRaster(site.raster_paths[0])
+    step = max(1, int(np.ceil(max(raster.width, raster.height) / MAX_MAP_PX)))
+    image = _data_uri(_jpeg(raster.read_rgb()[::step, ::step]), "image/jpeg")
+    features = read_json_object(out_dir / "export" / "cameras.geojson")["features"]
+    hyp_path = out_dir / "crossview" / "hypotheses.json"
+    hyps = read_hypotheses(hyp_path) if hyp_path.exists() else None
+    truth = site.reference_extrinsics()
+    frame = hyps.frame if hyps is not None else LocalEnu(*raster.center_lat_lon)
+    parts = sorted({f["properties"]["part"] for f in features if f["properties"]["part"] is not None})
+    colours = {p: PART_COLOURS[k % len(PART_COLOURS)] for k, p in enumerate(parts)}
+    images = {p.stem: p for p in site.image_paths}
+
+    def pixel(lat: float, lon: float) -> list[float]:
+        col, row = raster.pixel_from_lat_lon(lat, lon)
+        return [round(float(col), 2), round(float(row), 2)]
+
+    cameras = []
+    for f in features:
+        prop = f["properties"]
+        lon, lat = f["geometry"]["coordinates"]
+        stem = prop["stem"]
+        camera: dict[str, Any] = {
+            "stem": stem, "px": pixel(lat, lon), "heading_deg": prop["heading_deg"], "pitch_deg": prop["pitch_deg"],
+            "status": prop["status"], "confidence": prop["confidence"], "submodel": prop["submodel"],
+            "part": prop["part"], "colour": colours.get(prop["part"], FALLBACK_COLOUR),
+            "thumbnail": _thumbnail(images[stem]) if stem in images else None, "hypotheses": [],
+        }  # fmt: skip
+        ref = truth.get(stem)
+        if ref is not None:
+            camera["truth_px"] = pixel(ref.lat_deg, ref.lon_deg)
+            east, north, _ = frame.enu_from_lla(ref.lat_deg, ref.lon_deg, 0.0)
+            camera["error_m"] = round(float(np.hypot(prop["east_m"] - east, prop["north_m"] - north)), 2)
+        if hyps is not None and stem in hyps.images:
+            for h in hyps.images[stem].hypotheses:
+                entry = {"east_m": round(h.east_m, 2), "north_m": round(h.north_m, 2),
+                         "heading_deg": round(h.heading_deg, 1), "score": round(h.score, 4),
+                         "cell": h.cell_id}  # fmt: skip
+                if ref is not None:
+                    entry["error_m"] = round(float(np.hypot(h.east_m - east, h.north_m - north)), 2)
+                camera["hypotheses"].append(entry)
+        cameras.append(camera)
+    gsd_px = 1.0 / float(np.mean(raster.gsd_m))
+    return {"image": image, "width": raster.width, "height": raster.height, "px_per_m": gsd_px, "cameras": cameras,
+            "legend": [[f"part {p}", c] for p, c in colours.items()] + [["cross-view fallback", FALLBACK_COLOUR]],
+            "raster": raster.path.name}  # fmt: skip
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(c))}</td>" for c in row) + "</tr>" for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.2f}" if isinstance(value, float) else str(value)
+
+
+def _tables(s: dict) -> str:
+    """The paper's Table 2 and Table 3 and the challenge metric, from ``eval/summaries.json``."""
+    m, h, im = s["median_error_m"], s["median_heading_error_deg"], s["images"]
+    table2 = _table(["variant", "position (m)", "heading (deg)"], [
+        ["Ours (top-1 cross-view)", m["ours"], h["ours"]], ["+Robust (consensus)", m["robust"], h["robust"]],
+        [f"+Fail.Det. ({im['faildet']} images)", m["faildet"], h["faildet"]]])  # fmt: skip
+    scale = s["scale"]
+    table3 = _table(
+        ["input", "SfM registered", "valid sat/gnd", "sat/gnd (valid) m", "aligned SfM (valid) m",
+         "aligned SfM (all) m", "scale aligned", "scale unaligned"],
+        [[im["input"], im["sfm_registered"], im["valid_satgnd"], m["satgnd_valid"], m["sfm_valid"], m["sfm_all"],
+          None if scale["aligned"] is None else round(scale["aligned"], 3),
+          None if scale["unaligned"] is None else round(scale["unaligned"], 3)]])  # fmt: skip
+    sub = s["submodels"]
+    metric = (f"WRIVA-CVGL metric of the submission ({im['submitted']} images): P90 {_cell(s['p90_error_m'])} m, "
+              f"heading P90 {_cell(s['p90_heading_error_deg'])} deg, within 5 m "
+              f"{100 * s['fraction_within_5m']:.1f}% (top-1: {100 * (s['fraction_within_5m_ours'] or 0):.1f}%); "
+              f"baseline P90 {_cell(s['baseline']['p90_error_m'])} m. Submodels: {sub['sfm']} from SfM, "
+              f"{sub['after_split']} after splits, {sub['merged']} merged, "
+              f"{sub['unreliable']} unreliable.")  # fmt: skip
+    return (f"<h2>Table 2: median error per image</h2>{table2}<h2>Table 3: SfM and alignment</h2>{table3}"
+            f"<p>{html.escape(metric)}</p>")  # fmt: skip
+
+
+def _consensus_png(out_dir: Path, cameras: list[dict]) -> bytes | None:
+    """Per submodel: where each part put its images (dots, by part) and their top-1 hypotheses (grey
+    crosses, joined), titled with its confidence and what became of it."""
+    alignment_path = out_dir / "aligned" / "alignment.json"
+    if not alignment_path.exists():
+        return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
 
-    site = load_site(site_dir, require_rasters=True)
-    raster = GeoRaster(site.raster_paths[0])
-    step = max(1, int(np.ceil(max(raster.width, raster.height) / MAX_MAP_PX)))
-    rgb = raster.read_rgb()[::step, ::step]
-    fig, ax = plt.subplots(figsize=(9, 9 * rgb.shape[0] / rgb.shape[1]), dpi=100)
-    ax.imshow(rgb, extent=(0, raster.width, raster.height, 0))
-    features = cameras["features"]
-    truth = site.reference_extrinsics()
-    props = [f["properties"] for f in features]
-    lon, lat = np.array([f["geometry"]["coordinates"] for f in features], float).reshape(-1, 2).T
-    col, row = (np.asarray(v, float) for v in raster.pixel_from_lat_lon(lat, lon))
-    heading = np.radians([p["heading_deg"] for p in props])
-    parts = sorted({p["part"] for p in props if p["part"] is not None})
-    colours = {p: plt.cm.tab10(k % 10) for k, p in enumerate(parts)}
-    colour = [colours.get(p["part"], (0.6, 0.6, 0.6, 1.0)) for p in props]
-    ticks = np.stack([np.c_[col, row], np.c_[col + 12 * np.sin(heading), row - 12 * np.cos(heading)]], axis=1)
-    ax.add_collection(LineCollection(list(ticks), colors=colour, linewidths=1))
-    ax.scatter(col, row, s=9, c=colour, zorder=3)
-    known = [i for i, p in enumerate(props) if p["stem"] in truth]
-    if known:
-        true_lat, true_lon = np.array([(truth[props[i]["stem"]].lat_deg, truth[props[i]["stem"]].lon_deg)
-                                       for i in known]).T  # fmt: skip
-        tc, tr = (np.asarray(v, float) for v in raster.pixel_from_lat_lon(true_lat, true_lon))
-        ax.plot(tc, tr, "x", color="black", ms=4, ls="none")
-        joins = np.stack([np.c_[col[known], row[known]], np.c_[tc, tr]], axis=1)
-        ax.add_collection(LineCollection(list(joins), colors="black", linewidths=0.4, alpha=0.6))
-    for p in parts:
-        ax.plot([], [], "o", color=colours[p], label=f"part {p}")
-    ax.plot([], [], "o", color=(0.6, 0.6, 0.6), label="cross-view fallback")
-    ax.plot([], [], "x", color="black", label="ground truth")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_xlim(0, raster.width)
-    ax.set_ylim(raster.height, 0)
-    ax.set_title(f"{site.name}: {len(features)} cameras on {raster.path.name}")
-    ax.axis("off")
+    parts = read_json_object(alignment_path)["parts"]
+    by_stem = {c["stem"]: c for c in cameras}
+    geo = {f["properties"]["stem"]: f["properties"] for f in read_json_object(out_dir / "export" / "cameras.geojson")
+           ["features"]}  # fmt: skip
+    submodels = sorted({p["submodel"] for p in parts})
+    if not submodels:
+        return None
+    cols = min(3, len(submodels))
+    rows = int(np.ceil(len(submodels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    for ax, sub in zip(axes.ravel(), submodels, strict=False):
+        title = []
+        for part in (p for p in parts if p["submodel"] == sub):
+            colour = by_stem[part["images"][0]]["colour"] if part["images"] and part["images"][0] in by_stem else "k"
+            for stem in part["images"]:
+                g, c = geo.get(stem), by_stem.get(stem)
+                if g is None or c is None or not c["hypotheses"]:
+                    continue
+                top = c["hypotheses"][0]
+                ax.plot([g["east_m"], top["east_m"]], [g["north_m"], top["north_m"]], color="#bbbbbb", lw=0.6)
+                ax.plot(top["east_m"], top["north_m"], "x", color="#777777", ms=4)
+                ax.plot(g["east_m"], g["north_m"], "o", color=c["colour"] if c["part"] else colour, ms=4)
+            title.append(f"{part['part']}: {len(part['images'])} img, conf {part['confidence']:.2f}"
+                         f"{'' if part['reason'] == 'ok' else ' (' + part['reason'][:28] + ')'}")  # fmt: skip
+        ax.set_title("\n".join([f"submodel {sub}", *title[:4]]), fontsize=7)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[len(submodels) :]:
+        ax.axis("off")
     fig.tight_layout()
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
+    fig.savefig(buffer, format="png", dpi=90)
     plt.close(fig)
     return buffer.getvalue()
 
 
-def _cells(row: str, tag: str) -> str:
-    return "".join(f"<{tag}>{html.escape(c.strip())}</{tag}>" for c in row.strip("|").split("|"))
+_SCRIPT = """
+const data = JSON.parse(document.getElementById('report-data').textContent);
+const map = L.map('map', {crs: L.CRS.Simple, minZoom: -4, zoomSnap: 0.25, attributionControl: false});
+const bounds = [[-data.height, 0], [0, data.width]];
+L.imageOverlay(data.image, bounds).addTo(map);
+const seen = data.cameras.flatMap(c => [c.px, ...(c.truth_px ? [c.truth_px] : [])]).map(p => [-p[1], p[0]]);
+map.fitBounds(seen.length ? L.latLngBounds(seen).pad(0.3) : bounds);
+const tick = 8 * data.px_per_m;
+const panel = document.getElementById('panel');
+function fmt(v, d) { return v === undefined || v === null ? '-' : Number(v).toFixed(d); }
+function show(c) {
+  let rows = c.hypotheses.map((h, k) => `<tr><td>${k + 1}</td><td>${fmt(h.east_m, 1)}</td><td>${fmt(h.north_m, 1)}`
+    + `</td><td>${fmt(h.heading_deg, 1)}</td><td>${fmt(h.score, 3)}</td><td>${fmt(h.error_m, 1)}</td></tr>`).join('');
+  panel.innerHTML = `<h3 class="stem">${c.stem}</h3>`
+    + (c.thumbnail ? `<img class="thumb" src="${c.thumbnail}" alt="${c.stem}">` : '')
+    + `<p class="status">${c.status}</p><p>confidence ${fmt(c.confidence, 2)}, part ${c.part ?? '-'}, `
+    + `heading ${fmt(c.heading_deg, 1)} deg, pitch ${fmt(c.pitch_deg, 1)} deg, error ${fmt(c.error_m, 2)} m</p>`
+    + `<table><tr><th>#</th><th>east m</th><th>north m</th><th>heading</th><th>score</th><th>error m</th></tr>`
+    + rows + '</table>';
+  panel.dataset.stem = c.stem;
+}
+for (const c of data.cameras) {
+  const at = [-c.px[1], c.px[0]];
+  const h = c.heading_deg * Math.PI / 180;
+  L.polyline([at, [at[0] + tick * Math.cos(h), at[1] + tick * Math.sin(h)]], {color: c.colour, weight: 2,
+    interactive: false}).addTo(map);
+  if (c.truth_px) {
+    const t = [-c.truth_px[1], c.truth_px[0]];
+    L.polyline([at, t], {color: '#000', weight: 0.6, opacity: 0.6, interactive: false}).addTo(map);
+    L.circleMarker(t, {radius: 2, color: '#000', weight: 1, fill: false, interactive: false}).addTo(map);
+  }
+  const marker = L.circleMarker(at, {radius: 5, color: c.colour, fillColor: c.colour, fillOpacity: 0.9,
+    weight: 1, className: 'camera'}).addTo(map);
+  marker.getElement().setAttribute('data-stem', c.stem);
+  marker.on('click', () => show(c));
+}
+const legend = document.getElementById('legend');
+legend.innerHTML = data.legend.map(([name, colour]) =>
+  `<span><i style="background:${colour}"></i>${name}</span>`).join(' ');
+"""
 
-
-def _markdown_to_html(text: str) -> str:
-    """The evaluation's tables.md (headings, pipe tables, paragraphs) as HTML."""
-    out: list[str] = []
-    rows: list[str] = []
-
-    def flush() -> None:
-        if rows:
-            head, *body = [r for r in rows if not set(r.replace("|", "").strip()) <= {"-"}]
-            body_html = "".join(f"<tr>{_cells(r, 'td')}</tr>" for r in body)
-            out.append(f"<table><tr>{_cells(head, 'th')}</tr>{body_html}</table>")
-            rows.clear()
-
-    for line in text.splitlines():
-        if line.startswith("|"):
-            rows.append(line)
-            continue
-        flush()
-        if line.startswith("# "):
-            out.append(f"<h2>{html.escape(line[2:])}</h2>")
-        elif line.strip():
-            out.append(f"<p>{html.escape(line)}</p>")
-    flush()
-    return "\n".join(out)
+_STYLE = """
+body{font-family:sans-serif;max-width:1200px;margin:auto;padding:0 8px}
+#view{display:flex;gap:12px;align-items:flex-start}#map{height:640px;flex:3;background:#222}
+#panel{flex:1;min-width:260px;font-size:13px}#panel table{font-size:11px}.thumb{max-width:100%}
+#legend span{margin-right:10px;font-size:12px}#legend i{display:inline-block;width:10px;height:10px;margin-right:4px}
+img{max-width:100%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}
+pre{background:#f4f4f4;padding:6px;overflow-x:auto}
+.simulation{background:#b00020;color:#fff;font-weight:bold;padding:8px}
+"""
 
 
 def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
-    out_dir = Path(out_dir)
-    cameras = read_json_object(out_dir / "export" / "cameras.geojson")
-    camera_map = _png_data_uri(_map_png(Path(site_dir), cameras))
-    sections = [f'<h2>Cameras</h2><img alt="cameras on the satellite image" src="{camera_map}">']
+    """Write ``OUT/report.html`` (module docstring) and return its path."""
+    out_dir, site_dir = Path(out_dir), Path(site_dir)
+    data = _map_data(out_dir, site_dir)
+    sections = []
     alignment = out_dir / "aligned" / "alignment.json"
     if alignment.exists() and read_json_object(alignment).get("simulation"):
-        sections.insert(0, '<p class="simulation">SIMULATION: the cross-view hypotheses of this run were drawn from '
+        sections.append('<p class="simulation">SIMULATION: the cross-view hypotheses of this run were drawn from '
                         "the truth (the simulated backend). Nothing here is a localization result.</p>")  # fmt: skip
+    sections.append(f'<h2>Cameras on {html.escape(data["raster"])}</h2><div id="legend"></div><div id="view">'
+                    '<div id="map"></div><div id="panel"><p>Click a camera.</p></div></div>')  # fmt: skip
     eval_dir = out_dir / "eval"
-    if (eval_dir / "tables.md").exists():
-        sections.append(_markdown_to_html((eval_dir / "tables.md").read_text()))
-        sections.append(
-            f'<h2>Error CDF</h2><img alt="error CDF" src="{_png_data_uri((eval_dir / "cdf.png").read_bytes())}">'
-        )
+    if (eval_dir / "summaries.json").exists():
+        sections.append(_tables(read_json_object(eval_dir / "summaries.json")))
+        if (eval_dir / "cdf.png").exists():
+            cdf = _data_uri((eval_dir / "cdf.png").read_bytes(), "image/png")
+            sections.append(f'<h2>Error CDF</h2><img alt="error CDF" src="{cdf}">')
+    consensus = _consensus_png(out_dir, data["cameras"])
+    sections.append("<h2>Consensus per submodel</h2>" + (
+        "<p>No SfM submodel: every image is placed by its own cross-view hypotheses.</p>" if consensus is None else
+        "<p>Where each part put its images (dots, by part) and their top-1 hypotheses (grey crosses).</p>"
+        f'<img alt="consensus per submodel" src="{_data_uri(consensus, "image/png")}">'))  # fmt: skip
     statuses: dict[str, int] = {}
-    for f in cameras["features"]:
-        key = f["properties"]["status"].split(":")[0]
+    for camera in data["cameras"]:
+        key = camera["status"].split(":")[0]
         statuses[key] = statuses.get(key, 0) + 1
-    sections.append(
-        "<h2>Images</h2><p>" + ", ".join(f"{n} {html.escape(s)}" for s, n in sorted(statuses.items())) + "</p>"
-    )
+    sections.append("<h2>Images</h2><p>" + ", ".join(f"{n} {html.escape(s)}" for s, n in sorted(statuses.items()))
+                    + "</p>")  # fmt: skip
     if (out_dir / "summary.json").exists():
         text = json.dumps(read_json_object(out_dir / "summary.json"), indent=2)
         sections.append(f"<h2>summary.json</h2><pre>{html.escape(text)}</pre>")
     if (out_dir / "config.toml").exists():
         sections.append(f"<h2>config.toml</h2><pre>{html.escape((out_dir / 'config.toml').read_text())}</pre>")
-    page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>satsfm report</title><style>"
-            "body{font-family:sans-serif;max-width:1000px;margin:auto}img{max-width:100%}"
-            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-            "pre{background:#f4f4f4;padding:6px;overflow-x:auto}"
-            ".simulation{background:#b00020;color:#fff;font-weight:bold;padding:8px}</style></head><body>"
-            f"<h1>satsfm report: {html.escape(Path(site_dir).name)}</h1>" + "\n".join(sections)
-            + "</body></html>")  # fmt: skip
+    css = re.sub(r"url\([^)]*\)", "none", _asset("leaflet.css"))  # its icons are not used: nothing to fetch
+    blob = json.dumps(data).replace("</", "<\\/")
+    page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>satsfm report</title>"
+            f"<style>{css}</style><style>{_STYLE}</style></head><body>"
+            f"<h1>satsfm report: {html.escape(site_dir.name)}</h1>" + "\n".join(sections)
+            + f'<script type="application/json" id="report-data">{blob}</script>'
+            + f"<script>{_asset('leaflet.js')}</script><script>{_SCRIPT}</script></body></html>")  # fmt: skip
     path = out_dir / "report.html"
-    path.write_text(page)
+    path.write_text(page, encoding="utf-8")
     return path
