@@ -77,6 +77,12 @@ def write_site(
     return root
 
 
+FIRST_COLLECTION = {"cameras": 1, "pitch_deg": -6.0, "pitch_jitter_deg": 2.0, "camera_height_jitter_m": 0.0}
+"""The generator's first collection (one 70 deg pinhole at -6 +- 2 deg of pitch and 1.6 m, EXIF written), on
+which the acceptance of the SfM and matcher issues was set; the default several-device collection's figures
+are the held-out suite's (benchmarks/heldout.py) and docs/experiments.md's."""
+
+
 def undistorted(image: np.ndarray, camera) -> np.ndarray:
     """``image`` as the pinhole part of a synthetic ``camera`` (``satsfm.synthetic.render.Camera``) sees it:
     undistorted, as the cross-view matcher works (nearest neighbour, so masks stay masks)."""
@@ -107,8 +113,8 @@ def one_camera_walk(tmp_path_factory):
     from satsfm.synthetic.config import SynthConfig
     from satsfm.synthetic.generate import synthesize_site
 
-    conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11, cameras=1,
-                       pitch_deg=-6.0, pitch_jitter_deg=2.0, camera_height_jitter_m=0.0)  # fmt: skip
+    conf = SynthConfig(scenario="campus", n_images=14, loop_fraction=0.2, half_extent_m=60.0, seed=11,
+                       **FIRST_COLLECTION)  # fmt: skip
     return synthesize_site(conf, tmp_path_factory.mktemp("walk") / "synth-campus-walk-one-camera")
 
 

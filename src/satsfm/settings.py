@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from satsfm.errors import SatsfmError
+from satsfm.io.jsonfile import read_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -125,13 +126,9 @@ def from_mapping(cls: type, data: Mapping[str, Any], where: str, base: Any = Non
 
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file as a mapping; one-line errors for a missing or malformed file."""
-    path = Path(path)
+    text = read_text(path, "config file")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SatsfmError(f"config file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SatsfmError(f"cannot read config file {path}: {exc}") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SatsfmError(f"malformed TOML in {path}: {exc}") from None
 

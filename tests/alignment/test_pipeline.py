@@ -162,3 +162,23 @@ def test_a_simulated_run_says_so_everywhere(campus_walk, aligned_run, capsys):
     assert json.loads((out / "aligned" / "alignment.json").read_text())["simulation"] is True
     assert main(["score", str(campus_walk), str(out / "submission")]) == 0
     assert "come from a SIMULATION" in capsys.readouterr().err
+
+
+def test_without_the_report_extra_the_report_keeps_its_map_and_says_what_it_left_out(
+    campus_walk, aligned_run, monkeypatch, caplog
+):
+    """matplotlib (``satsfm[report]``) missing: the figures are left out, said once, the map stays."""
+    import sys
+
+    from satsfm.evaluation import figures
+    from satsfm.evaluation.report import write_report
+
+    out, _ = aligned_run
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises ImportError
+    figures.pyplot.cache_clear()
+    try:
+        page = write_report(out, campus_walk).read_text()
+    finally:
+        figures.pyplot.cache_clear()
+    assert 'id="report-data"' in page and 'alt="consensus per submodel"' not in page
+    assert "Figures left out" in page and "install 'satsfm[report]'" in caplog.text

@@ -17,6 +17,7 @@ from satsfm.synthetic.config import SynthConfig
 from satsfm.synthetic.devices import draw_devices
 from satsfm.synthetic.generate import GROUND_SUN, load_site_record, make_scene, sample_cameras, synthesize_site
 from satsfm.synthetic.render import Renderer
+from tests.conftest import FIRST_COLLECTION
 
 from .conftest import centre_errors
 
@@ -67,7 +68,10 @@ def test_campus_loop_with_doppelgangers(tmp_path):
 def test_two_zones_give_two_submodels(tmp_path):
     # 60 images per zone: 2.8 m apart along each loop (at the default 30 per zone, 5.6 m apart, weak views
     # between neighbours split each loop into 2-3 submodels)
-    site = synthesize_site(SynthConfig(scenario="two-zones", n_images=120, seed=0), tmp_path / "synth-two-zones")
+    # on the first collection (issue 4's); the default three devices map it into 13 submodels, 99 of 120
+    # views, one of 31 views 11 m off in the median (docs/experiments.md)
+    conf = SynthConfig(scenario="two-zones", n_images=120, seed=0, **FIRST_COLLECTION)
+    site = synthesize_site(conf, tmp_path / "synth-two-zones")
     record, _ = load_site_record(site)
     result = sfm.run(site, tmp_path / "out")
     print("\ntwo-zones:")
@@ -135,7 +139,9 @@ def _shared_points(conf: SynthConfig, step_px: int = 16, max_depth_m: float = 30
 
 
 def test_retrieval_recall_on_a_large_site(tmp_path):
-    conf = SynthConfig(scenario="large", n_images=320, seed=0)
+    # on the first collection (issue 4's); across the default three devices' resolutions and fields of view
+    # the recall is 0.786 (docs/experiments.md)
+    conf = SynthConfig(scenario="large", n_images=320, seed=0, **FIRST_COLLECTION)
     site = synthesize_site(conf, tmp_path / "synth-large")
     sfm_conf = sfm.SfmConfig()
     names = sorted(p.name for p in (site / "ground").iterdir())

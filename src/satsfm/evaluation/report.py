@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from satsfm.crossview.hypotheses import read_hypotheses
+from satsfm.evaluation.figures import pyplot
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object
@@ -155,12 +156,9 @@ def _consensus_png(out_dir: Path, cameras: list[dict]) -> bytes | None:
     """Per submodel: where each part put its images (dots, by part) and their top-1 hypotheses (grey
     crosses, joined), titled with its confidence and what became of it."""
     alignment_path = out_dir / "aligned" / "alignment.json"
-    if not alignment_path.exists():
+    plt = pyplot()
+    if not alignment_path.exists() or plt is None:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     parts = read_json_object(alignment_path)["parts"]
     by_stem = {c["stem"]: c for c in cameras}
@@ -268,10 +266,14 @@ def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
             cdf = _data_uri((eval_dir / "cdf.png").read_bytes(), "image/png")
             sections.append(f'<h2>Error CDF</h2><img alt="error CDF" src="{cdf}">')
     consensus = _consensus_png(out_dir, data["cameras"])
-    sections.append("<h2>Consensus per submodel</h2>" + (
-        "<p>No SfM submodel: every image is placed by its own cross-view hypotheses.</p>" if consensus is None else
-        "<p>Where each part put its images (dots, by part) and their top-1 hypotheses (grey crosses).</p>"
-        f'<img alt="consensus per submodel" src="{_data_uri(consensus, "image/png")}">'))  # fmt: skip
+    if consensus is not None:
+        body = ("<p>Where each part put its images (dots, by part) and their top-1 hypotheses (grey crosses).</p>"
+                f'<img alt="consensus per submodel" src="{_data_uri(consensus, "image/png")}">')  # fmt: skip
+    elif pyplot() is None:
+        body = "<p>Figures left out: matplotlib is not installed (pip install 'satsfm[report]').</p>"
+    else:
+        body = "<p>No SfM submodel: every image is placed by its own cross-view hypotheses.</p>"
+    sections.append("<h2>Consensus per submodel</h2>" + body)
     statuses: dict[str, int] = {}
     for camera in data["cameras"]:
         key = camera["status"].split(":")[0]

@@ -34,6 +34,7 @@ import pycolmap
 
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.cvgl import CvglScore, score_predictions
+from satsfm.evaluation.figures import pyplot
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.similarity import robust_sim3d
 from satsfm.io.jsonfile import read_json_object, write_json
@@ -206,11 +207,9 @@ def _write_per_image(path: Path, scores: dict[str, CvglScore | None], final: Map
 
 
 def _plot_cdf(path: Path, scores: dict[str, CvglScore | None]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
+    if plt is None:
+        return
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     for key, label in (("ours", "Ours (top-1)"), ("robust", "+Robust"), ("faildet", "+Fail.Det."),
                        ("baseline", "baseline (top-1 Sim3)")):  # fmt: skip

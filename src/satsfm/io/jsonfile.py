@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -11,15 +12,24 @@ import numpy as np
 from satsfm.errors import SatsfmError
 
 
+def read_text(path: str | Path, what: str = "file") -> str:
+    """A UTF-8 text file's contents; one-line :class:`SatsfmError` for a missing or unreadable one
+    (``what`` names it: ``"config file"``)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SatsfmError(f"{what} not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SatsfmError(f"cannot read {what} {path}: {exc}") from None
+
+
 def read_json_object(path: str | Path) -> dict[str, Any]:
     """Read a JSON file whose top level is an object; raise :class:`SatsfmError` otherwise."""
     path = Path(path)
+    text = read_text(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SatsfmError(f"file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SatsfmError(f"cannot read {path}: {exc}") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise SatsfmError(f"malformed JSON in {path}: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     if not isinstance(data, dict):
@@ -28,10 +38,13 @@ def read_json_object(path: str | Path) -> dict[str, Any]:
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON (floats at full precision), creating parent folders."""
+    """Write ``data`` as indented JSON (floats at full precision), creating parent folders; atomically (a
+    reader, or a run killed meanwhile, sees the old file or the whole new one)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(partial, path)
     return path
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from satsfm.camera.exif import MAX_HFOV_DEG, MIN_HFOV_DEG, hfov_deg
 from satsfm.errors import SatsfmError
 from satsfm.io.wriva import WrivaIntrinsics
 from satsfm.sfm.config import SfmConfig
@@ -252,18 +253,25 @@ def incremental_mapping(
 
 
 def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: int,
-                   fixed_camera_ids: Collection[int] = (),
-                   min_images_for_principal_point: int = 3) -> dict[int, list[float]]:  # fmt: skip
-    """Refine the focal length and distortion of ``rec``'s cameras but ``fixed_camera_ids`` by bundle
-    adjustment, then also the principal point of those that ``min_images_for_principal_point`` or more of
-    its images see (fewer cannot pin it down), and write them to the database; returns the new parameters
-    per refined camera id."""
+                   fixed_camera_ids: Collection[int] = (), min_images: int = 1,
+                   min_images_for_principal_point: int = 3,
+                   max_abs_k1: float = 0.5,
+                   max_principal_point_offset: float = 0.1) -> dict[int, list[float] | None]:  # fmt: skip
+    """Refine the focal length and distortion of ``rec``'s cameras that ``min_images`` or more of its
+    images see (but ``fixed_camera_ids``) by bundle adjustment, then also the principal point of those
+    that ``min_images_for_principal_point`` or more see (fewer cannot pin it down), and write them to the
+    database. A principal point that moves more than ``max_principal_point_offset`` of the image's size
+    off its centre leaves that camera's focal-only refinement; a camera whose refined focal length implies
+    a horizontal field of view outside ``MIN_HFOV_DEG`` .. ``MAX_HFOV_DEG`` or whose ``|k1|`` exceeds
+    ``max_abs_k1`` (a diverged refinement) keeps its parameters. Returns per camera tried its new
+    parameters, None where refused."""
     images_per_camera: dict[int, int] = {}
     for image_id in rec.reg_image_ids():
         camera_id = rec.image(image_id).camera_id
         images_per_camera[camera_id] = images_per_camera.get(camera_id, 0) + 1
-    refined = [c for c in rec.cameras if c not in fixed_camera_ids]
-    well_seen = [c for c in refined if images_per_camera.get(c, 0) >= min_images_for_principal_point]
+    refined = [c for c, n in sorted(images_per_camera.items()) if n >= min_images and c not in fixed_camera_ids]
+    well_seen = [c for c in refined if images_per_camera[c] >= min_images_for_principal_point]
+    params: dict[int, np.ndarray] = {}
     for refine_principal_point, variable in ((False, refined), (True, well_seen)):
         if not variable:
             continue
@@ -279,13 +287,30 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: in
                 config.set_constant_cam_intrinsics(camera_id)
         config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
         pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
+        for camera_id in variable:
+            camera = rec.cameras[camera_id]
+            centre = np.array([camera.width, camera.height]) / 2
+            off = np.abs(np.array([camera.principal_point_x, camera.principal_point_y]) - centre)
+            if np.all(off <= 2 * max_principal_point_offset * centre):
+                params[camera_id] = np.array(camera.params)  # else the focal-only refinement stands
     with pycolmap.Database.open(database) as db:
-        calibrated = {}
+        calibrated: dict[int, list[float] | None] = {}
         for camera in db.read_all_cameras():
-            if camera.camera_id in refined:
-                camera.params = rec.cameras[camera.camera_id].params  # type: ignore[assignment]
-                db.update_camera(camera)
-                calibrated[camera.camera_id] = [float(v) for v in camera.params]
+            if camera.camera_id not in refined:
+                continue
+            new = params.get(camera.camera_id)
+            if new is not None:
+                trial = rec.cameras[camera.camera_id]
+                fov = hfov_deg(float(np.mean(new[trial.focal_length_idxs()])), camera.width)
+                k1 = float(new[trial.extra_params_idxs()[0]]) if len(trial.extra_params_idxs()) else 0.0
+                if not (MIN_HFOV_DEG <= fov <= MAX_HFOV_DEG and abs(k1) <= max_abs_k1):
+                    new = None
+            if new is None:
+                calibrated[camera.camera_id] = None
+                continue
+            camera.params = new  # type: ignore[assignment]
+            db.update_camera(camera)
+            calibrated[camera.camera_id] = [float(v) for v in camera.params]
         return calibrated
 
 

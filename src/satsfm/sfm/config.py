@@ -76,7 +76,14 @@ class SfmConfig:
     self_calibrate: bool = True
     """Cameras not calibrated by the user: map once with their EXIF prior (or guess) fixed, refine their
     focal length and distortion, then the principal point of each seen by 3 or more views, on the largest
-    model by bundle adjustment (``sfm.colmap.self_calibrate``), then map again with them."""
+    model by bundle adjustment (``sfm.colmap.self_calibrate``), then map again with them; the second
+    mapping is kept only when it registers at least as many images as the first."""
+    self_calibrate_min_images: int = 1
+    """A camera is refined only where the model holds this many of its images or more (one can do: the
+    others' points pin its focal length down, and a diverged refinement is refused)."""
+    self_calibrate_max_abs_k1: float = 0.5
+    """A refinement ending at a larger radial distortion ``|k1|`` (or at a horizontal field of view outside
+    ``camera.exif``'s plausible 8-140 deg) has diverged: that camera keeps its prior."""
     seed: int = 0
     """Seed of VLAD's clustering, verification's RANSAC and the mapper."""
 

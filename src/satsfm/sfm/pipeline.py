@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 from tqdm import tqdm
 
 from satsfm.camera.prior import ImageCamera, describe_sources, read_image_cameras
@@ -62,7 +63,8 @@ STEP_SETTINGS = {
     "prune": ("doppelganger", "geo_prune_distance_m", "geo_prune_duplicate_distance_m", "geo_prune_max_yaw_diff_deg",
               "geo_vote_max_yaw_diff_deg", "geo_vote_radius_m"),
     "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
-                "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "mapping_num_threads"),
+                "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "self_calibrate_min_images",
+                "self_calibrate_max_abs_k1", "mapping_num_threads"),
 }  # fmt: skip
 
 
@@ -389,20 +391,33 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
         if d.is_dir() and (d.name.isdigit() or d.name == "mapper"):
             shutil.rmtree(d)
     passes = 2 if calibrate else 1
+    kept: dict[int, pycolmap.Reconstruction] = {}
     for k in range(passes):
         shutil.rmtree(sfm_dir / "mapper", ignore_errors=True)
         desc = "sfm mapping" + (f" (pass {k + 1}/{passes})" if passes > 1 else "")
         with tqdm(total=num_images, desc=desc, unit="img", leave=False, disable=None) as bar:
             recs = colmap.incremental_mapping(database, site.image_dir, sfm_dir / "mapper", conf, lambda: bar.update())
+        registered = sum(r.num_reg_images() for r in recs.values())
+        if kept and registered < sum(r.num_reg_images() for r in kept.values()):
+            log.info("sfm: the self-calibrated cameras register %d images against %d with their priors: priors kept",
+                     registered, sum(r.num_reg_images() for r in kept.values()))  # fmt: skip
+            recs = kept
         largest = max(recs.values(), key=lambda r: r.num_reg_images(), default=None)
         if k + 1 < passes:
             if largest is None or largest.num_reg_images() < 5:
                 break  # too little to calibrate on: keep the first pass
+            kept = {i: pycolmap.Reconstruction(r) for i, r in recs.items()}
             fixed_ids = colmap.fixed_camera_ids(database, fixed_names)
-            for camera_id, params in colmap.self_calibrate(database, largest, conf.mapping_num_threads,
-                                                           fixed_ids).items():  # fmt: skip
-                log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
-                         ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
+            calibrated = colmap.self_calibrate(database, largest, conf.mapping_num_threads, fixed_ids,
+                                               conf.self_calibrate_min_images,
+                                               max_abs_k1=conf.self_calibrate_max_abs_k1)  # fmt: skip
+            for camera_id, params in calibrated.items():
+                if params is None:
+                    log.info("sfm: camera %d's self-calibration diverged on %d images: it keeps its prior", camera_id,
+                             largest.num_reg_images())  # fmt: skip
+                else:
+                    log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
+                             ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
     ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
     for k, rec in enumerate(ordered_recs):
         write_submodel(rec, k, sfm_dir / str(k))
