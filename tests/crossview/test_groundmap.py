@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from satsfm.crossview.bev import BevGrid
-from satsfm.crossview.groundmap import GroundMap, lab_of
+from satsfm.crossview.groundmap import GroundMap, lab_of, view_sightings
 
 LAWN, ROOF, POND = (70, 150, 60), (200, 90, 90), (40, 60, 200)
 
@@ -21,7 +21,7 @@ def test_colours_under_a_placed_view_give_ground_and_building_probabilities():
     ground, building = forward_m < 6.0, forward_m >= 6.0  # the view sees lawn up to a facade 6 m ahead
     colours = GroundMap()
     lab = lab_of(rgb)
-    colours.add_view(0, lab, px_from_enu, 0.0, 0.0, 0.0, grid, ground, building | ground)
+    colours.add(view_sightings(0, lab, px_from_enu, 0.0, 0.0, 0.0, grid, ground, building | ground))
     assert colours.images == 1
     assert colours.ground.sum() == ground.sum() and colours.building.sum() == building.sum()
     p = colours.probability(0, lab)
@@ -30,7 +30,7 @@ def test_colours_under_a_placed_view_give_ground_and_building_probabilities():
     assert p[5, 5] == 0.5  # a colour neither has seen
     # the view turned round (heading 180) sees the lawn south of it as ground and north of it nothing
     turned = GroundMap()
-    turned.add_view(0, lab, px_from_enu, 0.0, 0.0, 180.0, grid, ground, building | ground)
+    turned.add(view_sightings(0, lab, px_from_enu, 0.0, 0.0, 180.0, grid, ground, building | ground))
     assert turned.probability(0, lab)[85, 100] == 0.5 and turned.building.sum() == building.sum()
 
 
@@ -46,8 +46,10 @@ def test_where_views_looked_the_map_holds_what_they_saw_and_elsewhere_the_colour
     forward_m = grid.cell_xy()[..., 1]
     lab = lab_of(rgb)
     ground_map = GroundMap(colour_weight=1.0)  # the colour counts as one sighting
-    ground_map.add_view(0, lab, px_from_enu, 0.0, 0.0, 0.0, grid, forward_m < 6.0, np.ones_like(forward_m, bool))
-    ground_map.add_view(0, lab, px_from_enu, 0.0, -30.0, 0.0, grid, forward_m < 9.0, forward_m < 9.0)
+    ground_map.add(
+        view_sightings(0, lab, px_from_enu, 0.0, 0.0, 0.0, grid, forward_m < 6.0, np.ones_like(forward_m, bool))
+    )
+    ground_map.add(view_sightings(0, lab, px_from_enu, 0.0, -30.0, 0.0, grid, forward_m < 9.0, forward_m < 9.0))
     assert ground_map.sightings[0].sum() == 2 * forward_m.size  # each cell of each view on one pixel
     p = ground_map.probability(0, lab)
     by_colour = p[102, 185]  # 96 roof cells of 96 building, 72 paving cells of 480 ground: 0.13

@@ -8,7 +8,7 @@ is built by :func:`make_backend` from the stage's config, which holds its settin
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from functools import cached_property
 from pathlib import Path
@@ -17,8 +17,10 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
+from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import Cell
 from satsfm.errors import SatsfmError
+from satsfm.executor import Executor, LocalExecutor
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.wriva import WrivaIntrinsics
@@ -86,21 +88,34 @@ class Backend(Protocol):
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
 
-    def localize_all(
-        self, queries: Sequence[Query], area: SearchArea, progress: Callable[[str], None] = ...
-    ) -> dict[str, ImageHypotheses]:
-        """Every query's hypotheses by stem, in the queries' order; ``progress(stem)`` as each image is done."""
+    def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
+                     executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
+        """Every query's hypotheses by stem, in the queries' order. Images ``store`` holds as finished are
+        taken from it and each image is kept there as it finishes; independent images run on ``executor``
+        (this process by default)."""
         ...
 
 
-def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea,
-                  progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
+                  executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
     """``localize_all`` of a backend whose images do not depend on each other."""
+    store = store or ImageStore()
     results = {}
+    todo = []
     for query in queries:
-        results[query.stem] = backend.localize(query, area)
-        progress(query.stem)
-    return results
+        if (finished := store.finished(query.stem)) is not None:
+            results[query.stem] = finished[0]
+        else:
+            todo.append(query)
+    for index, result in (executor or LocalExecutor()).map(_localize_one, (backend, area), todo):
+        store.finish(result)
+        results[todo[index].stem] = result
+    return {q.stem: results[q.stem] for q in queries}
+
+
+def _localize_one(shared: tuple[Backend, SearchArea], query: Query) -> ImageHypotheses:
+    backend, area = shared
+    return backend.localize(query, area)
 
 
 def backend_settings(conf: CrossviewConfig) -> dict:

@@ -50,6 +50,16 @@ class ImageHypotheses:
     def top(self) -> Hypothesis | None:
         return self.hypotheses[0] if self.hypotheses else None
 
+    def to_dict(self) -> dict:
+        """As ``hypotheses.json`` holds it under its stem (``from_dict`` reads it back)."""
+        return {"status": self.status, "pitch_deg": self.pitch_deg, "confidence": self.confidence,
+                "hypotheses": [asdict(h) for h in self.hypotheses]}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, stem: str, data: Mapping) -> ImageHypotheses:
+        return cls(stem, tuple(Hypothesis(**h) for h in data["hypotheses"]), data["pitch_deg"], data["status"],
+                   data["confidence"])  # fmt: skip
+
     def top_cam_from_enu(self) -> np.ndarray:
         """The camera rotation the top-1 hypothesis stands for: its heading, the image's pitch, no roll."""
         return cam_from_enu_from_heading_pitch_roll(self.hypotheses[0].heading_deg, self.pitch_deg, 0.0)
@@ -76,12 +86,8 @@ class HypothesisSet:
             "frame": self.frame.to_dict(),
             "backend": self.backend,
             "meta": self.meta,
-            "images": {
-                stem: {"status": im.status, "pitch_deg": im.pitch_deg, "confidence": im.confidence,
-                       "hypotheses": [asdict(h) for h in im.hypotheses]}
-                for stem, im in sorted(self.images.items())
-            },
-        }  # fmt: skip
+            "images": {stem: im.to_dict() for stem, im in sorted(self.images.items())},
+        }
 
 
 def write_hypotheses(path: str | Path, hyps: HypothesisSet) -> Path:
@@ -92,11 +98,7 @@ def read_hypotheses(path: str | Path) -> HypothesisSet:
     data = read_json_object(path)
     if data.get("version") != HYPOTHESES_VERSION:
         raise SatsfmError(f"{path}: not a satsfm hypothesis file of version {HYPOTHESES_VERSION}")
-    images = {
-        stem: ImageHypotheses(stem, tuple(Hypothesis(**h) for h in im["hypotheses"]), im["pitch_deg"], im["status"],
-                              im["confidence"])
-        for stem, im in data["images"].items()
-    }  # fmt: skip
+    images = {stem: ImageHypotheses.from_dict(stem, im) for stem, im in data["images"].items()}
     return HypothesisSet(data["site"], LocalEnu.from_dict(data["frame"]), data["backend"], images, data["meta"])
 
 

@@ -3,7 +3,7 @@
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
 ``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
 ``OUT/crossview/config.json``. A rerun with the same settings (the backend's defaults included) reuses the
-finished hypotheses.
+finished hypotheses, and one after an interrupted run the images it finished (``satsfm.crossview.store``).
 Each image's camera is the user's calibration, else its SfM camera when a submodel registered it, else
 its EXIF prior (``satsfm.camera.prior``), else unknown. Given SfM submodels, each registered image's pitch
 and roll come from its submodel's gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the
@@ -30,8 +30,10 @@ from satsfm.camera.prior import NO_PRIOR, read_image_cameras
 from satsfm.crossview.backends import Query, SearchArea, backend_settings, make_backend
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
+from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
+from satsfm.executor import Executor
 from satsfm.geo.raster import GeoRaster
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
@@ -99,10 +101,12 @@ def run(
     submodels: Sequence[Submodel] = (),
     reuse_from: str | Path | None = None,
     calibration: str | Path | None = None,
+    executor: Executor | None = None,
 ) -> HypothesisSet:
     """``submodels``: the site's SfM submodels, when built (see the module docstring). ``reuse_from``:
     another run folder of the site whose hypotheses are copied when they ran with the same settings.
-    ``calibration``: the user's calibration file (``satsfm.camera.calibration``)."""
+    ``calibration``: the user's calibration file (``satsfm.camera.calibration``). ``executor``: where the
+    images run (``satsfm.executor``; this process by default)."""
     conf = conf or CrossviewConfig()
     site = load_site(site_dir, require_rasters=True)
     cv_dir = Path(out_dir) / "crossview"
@@ -126,11 +130,16 @@ def run(
     _check_rasters(area)
     started = time.perf_counter()
     with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None) as bar:
-        images = backend.localize_all(queries, area, lambda stem: bar.update())
+        store = ImageStore(cv_dir / "images", settings, lambda stem: bar.update())
+        images = backend.localize_all(queries, area, store, executor)
+    if store.resumed:
+        log.info("crossview: resumed: %d of %d images finished by an earlier run, %d redone", store.resumed,
+                 len(queries), store.done)  # fmt: skip
     hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
+    shutil.rmtree(cv_dir / "images")  # finished: the stage as a whole is reused from here on
     sources = Counter(q.intrinsics_source for q in queries)
     log.info(
         "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %d cells in %d raster(s), "

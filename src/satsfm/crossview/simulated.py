@@ -19,7 +19,7 @@ no information; the confidence is a constant 0.5.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pyproj
@@ -27,7 +27,9 @@ import pyproj
 from satsfm.crossview.backends import Query, SearchArea, localize_each
 from satsfm.crossview.config import SimulatedConfig
 from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.crossview.store import ImageStore
 from satsfm.errors import SatsfmError
+from satsfm.executor import Executor
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.geo.similarity import Similarity
 from satsfm.io.jsonfile import read_json_object
@@ -89,9 +91,9 @@ class SimulatedBackend:
             raise SatsfmError(f"the simulated backend needs a full reference pose, and {stem} lacks one")
         return ext
 
-    def localize_all(self, queries: Sequence[Query], area: SearchArea,
-                     progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
-        return localize_each(self, queries, area, progress)
+    def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
+                     executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
+        return localize_each(self, queries, area, store, executor)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         ext = self._reference(query.stem, area)

@@ -3,7 +3,7 @@ map for views that see little ground (``satsfm.crossview.classical``)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -15,8 +15,10 @@ from satsfm.crossview.classical.features import bev_grid, radius_px
 from satsfm.crossview.classical.ncc import Spectra, Template, quarter_turns
 from satsfm.crossview.classical.satellite import GroundMapSpectra, SatelliteCache
 from satsfm.crossview.classical.view import Candidate, Prepared, View, ground_m2, prepare
-from satsfm.crossview.groundmap import GroundMap
+from satsfm.crossview.groundmap import GroundMap, Sightings, view_sightings
 from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.crossview.store import ImageStore
+from satsfm.executor import Executor, LocalExecutor
 
 NAME = "classical"
 
@@ -87,7 +89,7 @@ class ClassicalBackend:
         turned exactly (``Spectra.ncc``). With ``strides``, BEV ``b`` is tried at every ``strides[b]``-th
         heading only."""
         best: np.ndarray | None = None
-        which = np.zeros((0, 0), np.int32)
+        which: np.ndarray = np.zeros((0, 0), np.int32)
         w = self.conf.occupancy_weight
         headings = np.asarray(headings, float)
         for b, (bev, mask, free) in enumerate(bevs):
@@ -218,61 +220,97 @@ class ClassicalBackend:
         status = "ok" if not notes else "; ".join(notes)
         return ImageHypotheses(prepared.stem, hyps, fine[0].pitch_deg, status, confidence), fine[0]
 
-    def _teach(self, ground_map: GroundMap, area: SearchArea, view: View, top: Peak) -> None:
-        """Add what a view sees at its top-1 pose to the ground map."""
+    def _sightings(self, area: SearchArea, view: View, top: Peak) -> Sightings:
+        """What a view sees at its top-1 pose, for the ground map."""
         k = top.raster_index
         sat = self.cache.satellite(area, k, float(np.mean(area.rasters[k].gsd_m)))
         grid = bev_grid(self.conf, sat.resolution_m)
         _, ground = view.bev(top.pitch_deg, grid)
         _, seen = view.occupancy(top.pitch_deg, grid, self.conf.building_depth_m)
-        ground_map.add_view(k, self.cache.lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg,
-                            grid, ground, seen)  # fmt: skip
+        return view_sightings(k, self.cache.lab(area, k), sat.px_from_enu, top.east_m, top.north_m, top.heading_deg,
+                              grid, ground, seen)  # fmt: skip
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         """One image on its own: the ground texture only (``localize_all`` adds the ground map)."""
         prepared = prepare(query, self.conf, self.seed)
         return unreadable(query.stem, area) if prepared is None else self._match(prepared, area)[0]
 
-    def localize_all(self, queries: Sequence[Query], area: SearchArea,
-                     progress: Callable[[str], None] = lambda stem: None) -> dict[str, ImageHypotheses]:  # fmt: skip
+    def first_look(self, area: SearchArea, query: Query) -> tuple[ImageHypotheses | None, Sightings | None, float]:
+        """An image matched on its own, with what it teaches the ground map (when one is built); or, with
+        ``ground_map`` on and under ``ground_map_below_m2`` of ground in view, None and that area to wait."""
+        prepared = prepare(query, self.conf, self.seed)
+        if prepared is None:
+            return unreadable(query.stem, area), None, 0.0
+        seen_m2 = ground_m2(prepared, self.conf) if self.conf.ground_map else 0.0
+        if self.conf.ground_map and seen_m2 < self.conf.ground_map_below_m2:
+            return None, None, seen_m2
+        result, top = self._match(prepared, area)
+        seen = self._sightings(area, prepared.candidates[top.candidate].view, top) if self.conf.ground_map else None
+        return result, seen, seen_m2
+
+    def second_look(self, area: SearchArea, ground: GroundMapSpectra | None, ground_images: int, query: Query,
+                    seen_m2: float) -> ImageHypotheses:  # fmt: skip
+        """A waiting image (``first_look``), matched with the ground map when it was built (taught by
+        ``ground_images`` images)."""
+        prepared = prepare(query, self.conf, self.seed)
+        if prepared is None:  # read once already: gone since
+            return unreadable(query.stem, area)
+        if ground is not None:
+            prepared.notes.append(f"{seen_m2:.0f} m2 of ground in view: matched with its free space against "
+                                  f"the ground map of {ground_images} images")  # fmt: skip
+        else:
+            prepared.notes.append(f"{seen_m2:.0f} m2 of ground in view; no ground map (taught by "
+                                  f"{ground_images} images, needs {self.conf.ground_map_min_images})")  # fmt: skip
+        return self._match(prepared, area, ground)[0]
+
+    def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
+                     executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
         """Every image; with ``ground_map``, those with little ground in view after the others, with the
-        ground map they taught. ``progress(stem)`` is called as each image is done."""
+        ground map they taught (module docstring). Images ``store`` holds as finished are taken from it
+        (what they taught too) and each is kept there as it finishes; the images of each round run on
+        ``executor``, with this backend and its satellite spectra sent once."""
+        store, executor = store or ImageStore(), executor or LocalExecutor()
         results: dict[str, ImageHypotheses] = {}
-
-        def done(stem: str, result: ImageHypotheses) -> None:
-            results[stem] = result
-            progress(stem)
-
-        waiting: list[tuple[Query, float]] = []
         ground_map = GroundMap()
+        todo = []
         for query in queries:
-            prepared = prepare(query, self.conf, self.seed)
-            if prepared is None:
-                done(query.stem, unreadable(query.stem, area))
-            elif self.conf.ground_map and (seen_m2 := ground_m2(prepared, self.conf)) < self.conf.ground_map_below_m2:
-                waiting.append((query, seen_m2))
-            else:
-                result, top = self._match(prepared, area)
-                if self.conf.ground_map:
-                    self._teach(ground_map, area, prepared.candidates[top.candidate].view, top)
-                done(query.stem, result)
-        ground = GroundMapSpectra(ground_map) if ground_map.images >= self.conf.ground_map_min_images else None
-        for query, seen_m2 in waiting:
-            # read again rather than held: a view holds its image, feature and BEVs, and a site may have hundreds
-            prepared = prepare(query, self.conf, self.seed)
-            if prepared is None:  # read once already: gone since
-                done(query.stem, unreadable(query.stem, area))
+            if (finished := store.finished(query.stem)) is None:
+                todo.append(query)
                 continue
-            if ground is not None:
-                prepared.notes.append(f"{seen_m2:.0f} m2 of ground in view: matched with its free space against "
-                                      f"the ground map of {ground_map.images} images")  # fmt: skip
-            else:
-                need = self.conf.ground_map_min_images
-                prepared.notes.append(f"{seen_m2:.0f} m2 of ground in view; no ground map (taught by "
-                                      f"{ground_map.images} images, needs {need})")  # fmt: skip
-            done(query.stem, self._match(prepared, area, ground)[0])
+            results[query.stem], extras = finished
+            if extras:
+                ground_map.add(Sightings.from_arrays(extras))
+        if todo:
+            self.cache.prepare(area, self.conf.coarse_resolution_m, colours=self.conf.ground_map)
+        waiting: list[tuple[Query, float]] = []
+        for index, (result, seen, seen_m2) in executor.map(_first_look, (self, area), todo):
+            if result is None:
+                waiting.append((todo[index], seen_m2))
+                continue
+            if seen is not None:
+                ground_map.add(seen)
+            store.finish(result, None if seen is None else seen.to_arrays())
+            results[result.stem] = result
+        ground = None
+        if waiting and ground_map.images >= self.conf.ground_map_min_images:
+            ground = GroundMapSpectra(ground_map)
+            self.cache.prepare_ground(ground, area, self.conf.coarse_resolution_m)
+        for _, result in executor.map(_second_look, (self, area, ground, ground_map.images), waiting):
+            store.finish(result)
+            results[result.stem] = result
         self.cache.release_colours()
         return {q.stem: results[q.stem] for q in queries}
+
+
+def _first_look(shared: tuple[ClassicalBackend, SearchArea], query: Query):
+    backend, area = shared
+    return backend.first_look(area, query)
+
+
+def _second_look(shared: tuple[ClassicalBackend, SearchArea, GroundMapSpectra | None, int],
+                 waiting: tuple[Query, float]) -> ImageHypotheses:  # fmt: skip
+    backend, area, ground, ground_images = shared
+    return backend.second_look(area, ground, ground_images, *waiting)
 
 
 def unreadable(stem: str, area: SearchArea) -> ImageHypotheses:

@@ -103,6 +103,21 @@ class SatelliteCache:
             ground.spectra[key] = Spectra.of(probability[None], radius_px(self.conf, resolution_m))
         return ground.spectra[key]
 
+    def prepare(self, area: SearchArea, coarse_resolution_m: float, colours: bool) -> None:
+        """Compute now what the images of a site will ask for (each raster at ``coarse_resolution_m`` and at
+        its own, and its colours when a ground map is taught), so that it is sent to workers ready."""
+        for k, raster in enumerate(area.rasters):
+            for resolution_m in (coarse_resolution_m, float(np.mean(raster.gsd_m))):
+                self.satellite(area, k, resolution_m)
+            if colours:
+                self.lab(area, k)
+
+    def prepare_ground(self, ground: GroundMapSpectra, area: SearchArea, coarse_resolution_m: float) -> None:
+        """The ground map's spectra the waiting images will ask for (as ``prepare``)."""
+        for k, raster in enumerate(area.rasters):
+            for resolution_m in (coarse_resolution_m, float(np.mean(raster.gsd_m))):
+                self.ground_probability(ground, area, k, resolution_m)
+
     def release_colours(self) -> None:
         """Drop the Lab colours (12 bytes a raster pixel), needed again only by the next site's ground map."""
         self._labs.clear()
