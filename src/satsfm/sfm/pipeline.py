@@ -385,6 +385,11 @@ def _submodel_dirs(sfm_dir: Path) -> list[Path]:
     return sorted(dirs, key=lambda d: int(d.name))
 
 
+def _registered_names(recs: Mapping[int, pycolmap.Reconstruction]) -> set[str]:
+    """The images some model registers (an image two overlapping models hold counts once)."""
+    return {rec.image(i).name for rec in recs.values() for i in rec.reg_image_ids()}
+
+
 def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool,
          fixed_names: Collection[str] = ()) -> None:  # fmt: skip
     for d in sfm_dir.iterdir():
@@ -397,10 +402,10 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
         desc = "sfm mapping" + (f" (pass {k + 1}/{passes})" if passes > 1 else "")
         with tqdm(total=num_images, desc=desc, unit="img", leave=False, disable=None) as bar:
             recs = colmap.incremental_mapping(database, site.image_dir, sfm_dir / "mapper", conf, lambda: bar.update())
-        registered = sum(r.num_reg_images() for r in recs.values())
-        if kept and registered < sum(r.num_reg_images() for r in kept.values()):
+        registered, before = _registered_names(recs), _registered_names(kept)
+        if kept and len(registered) < len(before):
             log.info("sfm: the self-calibrated cameras register %d images against %d with their priors: priors kept",
-                     registered, sum(r.num_reg_images() for r in kept.values()))  # fmt: skip
+                     len(registered), len(before))  # fmt: skip
             recs = kept
         largest = max(recs.values(), key=lambda r: r.num_reg_images(), default=None)
         if k + 1 < passes:
