@@ -31,6 +31,7 @@ from satsfm.crossview.backends import Query, make_backend
 from satsfm.crossview.classical import ClassicalConfig
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import search_area
+from satsfm.crossview.store import ImageStore
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.site import load_site
@@ -64,9 +65,8 @@ def main() -> None:
             east, north, _ = area.frame.enu_from_lla(meta.extrinsics.lat_deg, meta.extrinsics.lon_deg, 0.0)
             truth[path.stem] = (east, north, heading)
         stamps = [("", time.perf_counter(), time.process_time())]
-        results = backend.localize_all(
-            queries, area, lambda stem: stamps.append((stem, time.perf_counter(), time.process_time()))
-        )
+        store = ImageStore(progress=lambda stem: stamps.append((stem, time.perf_counter(), time.process_time())))
+        results = backend.localize_all(queries, area, store)
         seconds = {stem: t - t_before for (_, t_before, _), (stem, t, _) in itertools.pairwise(stamps)}
         cpu_seconds = {stem: c - c_before for (_, _, c_before), (stem, _, c) in itertools.pairwise(stamps)}
         waited = {stem for stem, r in results.items() if "m2 of ground in view" in r.status}

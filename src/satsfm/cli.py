@@ -148,6 +148,18 @@ def _cmd_run(args: argparse.Namespace, conf: Any) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace, conf: Any) -> int:
+    from satsfm.batch import batch
+
+    if not args.site_dirs:
+        raise SatsfmError("satsfm batch needs one or more SITE folders")
+    board = batch(args.site_dirs, args.out, conf)
+    print((Path(args.out) / "leaderboard.md").read_text())
+    failed = [name for name, e in board["sites"].items() if e["error"] is not None]
+    print(f"results in {args.out} (leaderboard.json, index.html){'; failed: ' + ', '.join(failed) if failed else ''}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.run import demo
 
@@ -183,7 +195,7 @@ def _subcommand(sub, name: str, help_text: str, func: Callable) -> argparse.Argu
 
 def build_parser() -> argparse.ArgumentParser:
     from satsfm.alignment.split import AlignConfig
-    from satsfm.config import DemoConfig, RunConfig
+    from satsfm.config import BatchConfig, DemoConfig, RunConfig
     from satsfm.crossview.config import CrossviewConfig
     from satsfm.sfm.config import SfmConfig
     from satsfm.synthetic.config import SynthConfig
@@ -200,6 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run folder (reruns resume stage by stage)")
     p.add_argument("--single-pass", dest="resolve_doppelgangers", action="store_false", default=argparse.SUPPRESS,
                    help="SfM and cross-view once (the same as --no-resolve-doppelgangers)")  # fmt: skip
+
+    p = _subcommand(sub, "batch", "many sites through `satsfm run` (locally or on Ray) and their leaderboard",
+                    _cmd_batch)  # fmt: skip
+    configured.append((p, BatchConfig, {f"run.{k}": v for k, v in RUN_ALIASES.items()}))
+    p.add_argument("site_dirs", type=Path, nargs="*", metavar="SITE", help="site folders (WRIVA-CVGL layout)")
+    p.add_argument("--out", type=Path, help="batch folder: OUT/<site>/ per site, the leaderboard beside them")
 
     p = _subcommand(sub, "demo", "synthesize the campus scenario, run everything on it, write the report", _cmd_demo)
     configured.append((p, DemoConfig, {"run.crossview.backend": ("--backend",), "half_extent_m": ("--half-extent",)}))

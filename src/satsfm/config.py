@@ -1,4 +1,5 @@
-"""The settings of ``satsfm run`` and ``satsfm demo``: each stage's config, nested, and the few of their own."""
+"""The settings of ``satsfm run``, ``satsfm demo`` and ``satsfm batch``: each stage's config, nested, and the
+few of their own."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from dataclasses import dataclass, field
 
 from satsfm.alignment.split import AlignConfig
 from satsfm.crossview.config import CrossviewConfig
+from satsfm.errors import SatsfmError
 from satsfm.sfm.config import SfmConfig
 
 
@@ -40,3 +42,29 @@ class DemoConfig:
     """The site's seed (a tuning seed: the demo never uses a held-out one)."""
     run: RunConfig = field(default_factory=RunConfig)
     """``satsfm run``'s settings."""
+
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """Many sites (``satsfm.batch``)."""
+
+    executor: str = "local"
+    """Where the work runs: ``local`` (this process, one site and image after another) or ``ray`` (each
+    site a Ray task, and each image of its cross-view passes; ``satsfm[ray]``)."""
+    ray_address: str | None = None
+    """An existing Ray cluster's address (``ray`` executor); none: a local cluster of ``workers`` CPUs,
+    started for the batch and stopped after it."""
+    workers: int = 2
+    """CPUs of the local Ray cluster."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """``satsfm run``'s settings, for every site."""
+
+    def validated(self) -> BatchConfig:
+        if self.executor not in EXECUTORS:
+            raise SatsfmError(f"unknown executor {self.executor!r} (known: {', '.join(EXECUTORS)})")
+        if self.workers < 1:
+            raise SatsfmError(f"workers must be at least 1, got {self.workers}")
+        return self

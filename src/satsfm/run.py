@@ -24,6 +24,7 @@ from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
+from satsfm.executor import Executor
 from satsfm.io.jsonfile import write_json
 from satsfm.io.site import load_site
 from satsfm.settings import to_toml
@@ -39,8 +40,10 @@ def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
             for stem, im in hyps.images.items() if im.top is not None}  # fmt: skip
 
 
-def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None) -> dict:
-    """Run everything; returns the stage timings and, with reference metadata, the scores."""
+def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
+        executor: Executor | None = None) -> dict:  # fmt: skip
+    """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
+    where the cross-view stage's images run (``satsfm.executor``; this process by default)."""
     conf = conf or RunConfig()
     site = load_site(site_dir, require_rasters=True)
     out_dir = Path(out_dir)
@@ -50,7 +53,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
 
     if conf.priors_for_sfm:
         with timed(timings, "crossview"):
-            hyps = crossview_run(site.root, out_dir, conf.crossview, calibration=conf.calibration)
+            hyps = crossview_run(site.root, out_dir, conf.crossview, calibration=conf.calibration, executor=executor)
         with timed(timings, "sfm"):
             sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), calibration=conf.calibration)
     else:
@@ -60,14 +63,14 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             sfm = sfm_run(site.root, first, conf.sfm, calibration=conf.calibration)
         with timed(timings, prefix + "crossview"):
             hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels,
-                                 calibration=conf.calibration)  # fmt: skip
+                                 calibration=conf.calibration, executor=executor)  # fmt: skip
         if two_passes:
             with timed(timings, "sfm"):
                 sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps),
                               pairs_from_priors=False, matches_from=first, calibration=conf.calibration)  # fmt: skip
             with timed(timings, "crossview"):
                 crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,
-                              calibration=conf.calibration)  # fmt: skip
+                              calibration=conf.calibration, executor=executor)  # fmt: skip
     with timed(timings, "align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}

@@ -15,7 +15,7 @@ from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import write_json
 from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import PosePrior
-from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more, submodel_links
+from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more, _registered_names, submodel_links
 from satsfm.sfm.submodel import gravity_pitch_roll_deg, read_submodel, write_submodel
 from satsfm.synthetic.generate import load_site_record
 
@@ -165,6 +165,14 @@ def test_pruned_models_that_register_fewer_images_give_way_to_the_unpruned(walk_
         registered,
         len(result.submodels[0].images) - 1,
     )
+
+
+def test_an_image_two_models_hold_counts_once_as_registered(walk_run):
+    """What decides whether self-calibration's second mapping is kept: the images registered, each once
+    (two overlapping models of 53 and 8 views over 60 images register 60, not 61)."""
+    result, _ = walk_run
+    rec = pycolmap.Reconstruction(result.submodels[0].path)
+    assert len(_registered_names({1: rec, 2: rec})) == rec.num_reg_images() == len(result.submodels[0].images)
 
 
 def test_unreadable_images_are_listed_and_the_rest_reconstructed(campus_walk, walk_run, tmp_path):
