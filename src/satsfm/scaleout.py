@@ -1,7 +1,8 @@
 """Ray as the executor (``satsfm.executor``): independent work as Ray tasks, on a local cluster this
 process starts and stops or on an existing one (``satsfm[ray]``).
 
-A task's shared input goes once into Ray's object store (``ray.put``) and every task reads it from there;
+A map's shared input goes once into Ray's object store (``ray.put``) and each worker reads it from there
+once, for all the tasks of that map it runs;
 a task whose worker dies is retried by Ray (``max_retries``). Each task asks for one CPU, and the
 libraries' thread pools in a worker are held to one thread by Ray.
 """
@@ -22,6 +23,20 @@ Result = TypeVar("Result")
 
 MAX_RETRIES = 3
 """How often Ray retries a task whose worker died."""
+
+_shared_in_worker: dict[str, Any] = {}
+"""In a worker process: the shared input of the map its tasks belong to, read from the object store once."""
+
+
+def _task(fn: Callable[[Any, Item], Result], shared_box: list, item: Item) -> Result:
+    """One item in a worker: the shared input (its reference boxed in a list, so that Ray leaves it a
+    reference) read once per worker and kept for the map's other items."""
+    (ref,) = shared_box
+    key = ref.hex()
+    if key not in _shared_in_worker:
+        _shared_in_worker.clear()
+        _shared_in_worker[key] = _ray().get(ref)
+    return fn(_shared_in_worker[key], item)
 
 
 def _ray() -> Any:
@@ -70,9 +85,9 @@ class RayExecutor:
         if not items:
             return
         ray = _ray()
-        shared_ref = ray.put(shared)
-        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(fn)
-        pending = {task.remote(shared_ref, item): index for index, item in enumerate(items)}
+        shared_box = [ray.put(shared)]
+        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_task).options(name=fn.__name__)
+        pending = {task.remote(fn, shared_box, item): index for index, item in enumerate(items)}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
