@@ -100,13 +100,8 @@ def localize_each(backend: Backend, queries: Sequence[Query], area: SearchArea, 
                   executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
     """``localize_all`` of a backend whose images do not depend on each other."""
     store = store or ImageStore()
-    results = {}
-    todo = []
-    for query in queries:
-        if (finished := store.finished(query.stem)) is not None:
-            results[query.stem] = finished[0]
-        else:
-            todo.append(query)
+    finished, todo = store.split(queries)
+    results = {stem: hyps for stem, (hyps, _) in finished.items()}
     for index, result in (executor or LocalExecutor()).map(_localize_one, (backend, area), todo):
         store.finish(result)
         results[todo[index].stem] = result

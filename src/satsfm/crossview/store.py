@@ -12,14 +12,18 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import read_json_object, write_json
+
+if TYPE_CHECKING:
+    from satsfm.crossview.backends import Query
 
 
 class ImageStore:
@@ -61,6 +65,17 @@ class ImageStore:
         self.resumed += 1
         self.progress(stem)
         return ImageHypotheses.from_dict(stem, read_json_object(path)), extras
+
+    def split(self, queries: Sequence[Query]) -> tuple[dict[str, tuple[ImageHypotheses, dict[str, np.ndarray]]],
+                                                     list[Query]]:  # fmt: skip
+        """The queries an earlier run finished (by stem, as ``finished`` gives them) and those still to do."""
+        finished, todo = {}, []
+        for query in queries:
+            if (record := self.finished(query.stem)) is None:
+                todo.append(query)
+            else:
+                finished[query.stem] = record
+        return finished, todo
 
     def finish(self, result: ImageHypotheses, extras: Mapping[str, np.ndarray] | None = None) -> None:
         """Keep an image's hypotheses (and its backend's ``extras``) as it is finished."""

@@ -130,6 +130,11 @@ def score_predictions(
     )
 
 
+def score_site_if_reference(site_dir: str | Path, pred_dir: str | Path) -> CvglScore | None:
+    """:func:`score_site`, when the site has reference metadata to score against; else None."""
+    return score_site(site_dir, pred_dir) if load_site(site_dir).reference_paths else None
+
+
 def score_site(
     site_dir: str | Path, pred_dir: str | Path, *, heading_convention: HeadingConvention = "true"
 ) -> CvglScore:

@@ -148,13 +148,27 @@ def evaluate(out_dir: str | Path, site_dir: str | Path) -> dict:
     _plot_cdf(eval_dir / "cdf.png", scores)
     medians = summary["median_error_m"]
     log.info("evaluate: P90 %.2f m, median ours %.2f / robust %.2f / faildet %s m, baseline P90 %s m -> %s",
-             summary["p90_error_m"], medians["ours"], medians["robust"], _fmt(medians["faildet"]),
-             _fmt(summary["baseline"]["p90_error_m"]), eval_dir)  # fmt: skip
+             summary["p90_error_m"], medians["ours"], medians["robust"], fmt(medians["faildet"]),
+             fmt(summary["baseline"]["p90_error_m"]), eval_dir)  # fmt: skip
     return summary
 
 
-def _fmt(value: float | None, digits: int = 2) -> str:
+def fmt(value: float | None, digits: int = 2) -> str:
+    """A figure for a table: ``digits`` decimals, ``n/a`` for none."""
     return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+TABLE3_HEADER = ("input | SfM registered | valid sat/gnd | sat/gnd (valid) m | aligned SfM (valid) m | "
+                 "aligned SfM (all) m | scale aligned | scale unaligned")  # fmt: skip
+"""The columns of the paper's Table 3 (``table3_cells``)."""
+
+
+def table3_cells(s: dict) -> str:
+    """One site's Table 3 row (its ``summaries.json``), the cells between the outer bars."""
+    m, im = s["median_error_m"], s["images"]
+    return (f"{im['input']} | {im['sfm_registered']} | {im['valid_satgnd']} | {fmt(m['satgnd_valid'])} | "
+            f"{fmt(m['sfm_valid'])} | {fmt(m['sfm_all'])} | "
+            f"{fmt(s['scale']['aligned'], 3)} | {fmt(s['scale']['unaligned'], 3)}")  # fmt: skip
 
 
 def tables_markdown(s: dict) -> str:
@@ -172,19 +186,14 @@ def tables_markdown(s: dict) -> str:
         f"# {s['site']}", "", *banner,
         "Table 2: median error per image", "",
         "| variant | position (m) | heading (deg) |", "|---|---|---|",
-        f"| Ours (top-1 cross-view) | {_fmt(m['ours'])} | {_fmt(h['ours'])} |",
-        f"| +Robust (consensus) | {_fmt(m['robust'])} | {_fmt(h['robust'])} |",
-        f"| +Fail.Det. ({im['faildet']} images) | {_fmt(m['faildet'])} | {_fmt(h['faildet'])} |", "",
+        f"| Ours (top-1 cross-view) | {fmt(m['ours'])} | {fmt(h['ours'])} |",
+        f"| +Robust (consensus) | {fmt(m['robust'])} | {fmt(h['robust'])} |",
+        f"| +Fail.Det. ({im['faildet']} images) | {fmt(m['faildet'])} | {fmt(h['faildet'])} |", "",
         "Table 3: SfM and alignment", "",
-        "| input | SfM registered | valid sat/gnd | sat/gnd (valid) m | aligned SfM (valid) m | aligned SfM (all) m "
-        "| scale aligned | scale unaligned |",
-        "|---|---|---|---|---|---|---|---|",
-        f"| {im['input']} | {im['sfm_registered']} | {im['valid_satgnd']} | {_fmt(m['satgnd_valid'])} | "
-        f"{_fmt(m['sfm_valid'])} | {_fmt(m['sfm_all'])} | {_fmt(s['scale']['aligned'], 3)} | "
-        f"{_fmt(s['scale']['unaligned'], 3)} |", "",
-        f"WRIVA-CVGL metric of the submission ({im['submitted']} images): P90 {_fmt(s['p90_error_m'])} m, heading "
-        f"P90 {_fmt(s['p90_heading_error_deg'])} deg; baseline P90 {_fmt(s['baseline']['p90_error_m'])} m, median "
-        f"{_fmt(s['baseline']['median_error_m'])} m. Submodels: {s['submodels']['sfm']} from SfM, "
+        f"| {TABLE3_HEADER} |", "|---|---|---|---|---|---|---|---|", f"| {table3_cells(s)} |", "",
+        f"WRIVA-CVGL metric of the submission ({im['submitted']} images): P90 {fmt(s['p90_error_m'])} m, heading "
+        f"P90 {fmt(s['p90_heading_error_deg'])} deg; baseline P90 {fmt(s['baseline']['p90_error_m'])} m, median "
+        f"{fmt(s['baseline']['median_error_m'])} m. Submodels: {s['submodels']['sfm']} from SfM, "
         f"{s['submodels']['after_split']} after splits, {s['submodels']['merged']} merged, "
         f"{s['submodels']['unreliable']} unreliable.", "",
     ]  # fmt: skip

@@ -13,7 +13,7 @@ from satsfm.crossview.backends import Query, SearchArea
 from satsfm.crossview.classical.config import ClassicalConfig
 from satsfm.crossview.classical.features import bev_grid, radius_px
 from satsfm.crossview.classical.ncc import Spectra, Template, quarter_turns
-from satsfm.crossview.classical.satellite import GroundMapSpectra, SatelliteCache
+from satsfm.crossview.classical.satellite import GroundMapSpectra, SatelliteCache, native_resolution_m
 from satsfm.crossview.classical.view import Candidate, Prepared, View, ground_m2, prepare
 from satsfm.crossview.groundmap import GroundMap, Sightings, view_sightings
 from satsfm.crossview.hypotheses import ImageHypotheses
@@ -167,7 +167,7 @@ class ClassicalBackend:
         coarse pitch, the refine pitches at that heading, heading +-1 by 0.25 deg; sub-pixel position.
         (Headings and pitches swept jointly took 2.5x as long, for the same best of the top 5 on three
         campus sites and one top-1 more within 5 m on two of them, out of 40.)"""
-        sat = self.cache.satellite(area, peak.raster_index, float(np.mean(area.rasters[peak.raster_index].gsd_m)))
+        sat = self.cache.satellite(area, peak.raster_index, native_resolution_m(area.rasters[peak.raster_index]))
         res = sat.resolution_m
         col, row = sat.px_from_enu @ [peak.east_m, peak.north_m, 1.0]
         half = int(np.ceil((self.conf.fine_radius_m + self.conf.coarse_resolution_m) / res))
@@ -223,7 +223,7 @@ class ClassicalBackend:
     def _sightings(self, area: SearchArea, view: View, top: Peak) -> Sightings:
         """What a view sees at its top-1 pose, for the ground map."""
         k = top.raster_index
-        sat = self.cache.satellite(area, k, float(np.mean(area.rasters[k].gsd_m)))
+        sat = self.cache.satellite(area, k, native_resolution_m(area.rasters[k]))
         grid = bev_grid(self.conf, sat.resolution_m)
         _, ground = view.bev(top.pitch_deg, grid)
         _, seen = view.occupancy(top.pitch_deg, grid, self.conf.building_depth_m)
@@ -272,12 +272,9 @@ class ClassicalBackend:
         store, executor = store or ImageStore(), executor or LocalExecutor()
         results: dict[str, ImageHypotheses] = {}
         ground_map = GroundMap()
-        todo = []
-        for query in queries:
-            if (finished := store.finished(query.stem)) is None:
-                todo.append(query)
-                continue
-            results[query.stem], extras = finished
+        finished, todo = store.split(queries)
+        for stem, (result, extras) in finished.items():
+            results[stem] = result
             if extras:
                 ground_map.add(Sightings.from_arrays(extras))
         if todo:

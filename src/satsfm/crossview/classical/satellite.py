@@ -34,6 +34,11 @@ class Satellite:
         return float(np.degrees(np.arctan2(east, north)))
 
 
+def native_resolution_m(raster: GeoRaster) -> float:
+    """A raster's own resolution, the one fine matching works at: its mean ground sample distance (m)."""
+    return float(np.mean(raster.gsd_m))
+
+
 def affine_px_from_enu(raster: GeoRaster, area: SearchArea, scale: float) -> np.ndarray:
     """A 2x3 affine fit of ENU -> pixel-centre coordinates (at ``scale`` px per raster px) through a
     5x5 grid of points: exact for a site-sized raster up to the projection's curvature (mm here)."""
@@ -75,7 +80,7 @@ class SatelliteCache:
         if key not in self._satellites:
             raster = area.rasters[raster_index]
             feature = feature_image(self.rgb(area, raster_index), self.conf.feature)
-            scale = float(np.mean(raster.gsd_m)) / resolution_m
+            scale = native_resolution_m(raster) / resolution_m
             if abs(scale - 1.0) > 1e-6:
                 feature = cv2.resize(feature, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             px_from_enu = affine_px_from_enu(raster, area, scale)
@@ -107,7 +112,7 @@ class SatelliteCache:
         """Compute now what the images of a site will ask for (each raster at ``coarse_resolution_m`` and at
         its own, and its colours when a ground map is taught), so that it is sent to workers ready."""
         for k, raster in enumerate(area.rasters):
-            for resolution_m in (coarse_resolution_m, float(np.mean(raster.gsd_m))):
+            for resolution_m in (coarse_resolution_m, native_resolution_m(raster)):
                 self.satellite(area, k, resolution_m)
             if colours:
                 self.lab(area, k)
@@ -115,7 +120,7 @@ class SatelliteCache:
     def prepare_ground(self, ground: GroundMapSpectra, area: SearchArea, coarse_resolution_m: float) -> None:
         """The ground map's spectra the waiting images will ask for (as ``prepare``)."""
         for k, raster in enumerate(area.rasters):
-            for resolution_m in (coarse_resolution_m, float(np.mean(raster.gsd_m))):
+            for resolution_m in (coarse_resolution_m, native_resolution_m(raster)):
                 self.ground_probability(ground, area, k, resolution_m)
 
     def release_colours(self) -> None:
