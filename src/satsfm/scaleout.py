@@ -3,8 +3,9 @@ process starts and stops or on an existing one (``satsfm[ray]``).
 
 A map's shared input goes once into Ray's object store (``ray.put``) and each worker reads it from there
 once, for all the tasks of that map it runs;
-a task whose worker dies is retried by Ray (``max_retries``). Each task asks for one CPU, and the
-libraries' thread pools in a worker are held to one thread by Ray.
+a task whose worker dies is retried by Ray (``max_retries``). Each task asks for one CPU and its worker
+keeps to it: Ray holds the OpenMP and BLAS pools to one thread, ``_task`` OpenCV's (which would
+otherwise start one thread per core of the machine).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import logging
 from collections.abc import Callable, Iterator, Sequence
 from types import TracebackType
 from typing import Any, TypeVar
+
+import cv2
 
 from satsfm.errors import SatsfmError
 
@@ -24,6 +27,9 @@ Result = TypeVar("Result")
 MAX_RETRIES = 3
 """How often Ray retries a task whose worker died."""
 
+TASK_CPUS = 1
+"""The CPUs each task asks for, and the threads its worker's libraries use."""
+
 _shared_in_worker: dict[str, Any] = {}
 """In a worker process: the shared input of the map its tasks belong to, read from the object store once."""
 
@@ -34,6 +40,7 @@ def _task(fn: Callable[[Any, Item], Result], shared_box: list, item: Item) -> Re
     (ref,) = shared_box
     key = ref.hex()
     if key not in _shared_in_worker:
+        cv2.setNumThreads(TASK_CPUS)
         _shared_in_worker.clear()
         _shared_in_worker[key] = _ray().get(ref)
     return fn(_shared_in_worker[key], item)
@@ -86,7 +93,7 @@ class RayExecutor:
             return
         ray = _ray()
         shared_box = [ray.put(shared)]
-        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_task).options(name=fn.__name__)
+        task = ray.remote(num_cpus=TASK_CPUS, max_retries=MAX_RETRIES)(_task).options(name=fn.__name__)
         pending = {task.remote(fn, shared_box, item): index for index, item in enumerate(items)}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
