@@ -9,6 +9,13 @@ else may use) or, for tuning, on others:
 
     python benchmarks/heldout.py [--seed 9001] [--backend classical] [--exif-strip 0.3] [--only campus]
                                  [--keep DIR] [--results benchmarks/results/heldout.md [--append]]
+
+With ``--retrieval RUN`` it measures the cross-view stage alone instead (no SfM: EXIF cameras, vanishing
+points), the learned retriever trained in ``RUN`` beside the classical matcher on the same blind sites:
+recall@1 and @5 of a cell holding the camera and the share whose best right hypothesis' heading is within
+22.5 deg (``satsfm.evaluation.retrieval``), and seconds per image:
+
+    python benchmarks/heldout.py --retrieval RUN --only campus degraded-4 --results benchmarks/results/retrieval.md
 """
 
 from __future__ import annotations
@@ -22,7 +29,10 @@ import time
 from pathlib import Path
 
 from satsfm.crossview.pipeline import CrossviewConfig
+from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.evaluation.retrieval import score_retrieval
 from satsfm.evaluation.summaries import evaluate
+from satsfm.learned.config import LearnedConfig
 from satsfm.run import RunConfig, run
 from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
 from satsfm.synthetic.generate import synthesize_site
@@ -34,6 +44,11 @@ COLUMNS = {
     "baseline_p90_m": "baseline P90 m", "faildet_median_m": "+Fail.Det. median m",
     "faildet_median_deg": "+Fail.Det. median deg", "faildet_images": "+Fail.Det. images",
     "scale_aligned": "scale", "wall_s": "time s",
+}  # fmt: skip
+RETRIEVAL_COLUMNS = {
+    "scenario": "scenario", "backend": "backend", "images": "images", "recall_at_1": "recall@1",
+    "recall_at_5": "recall@5", "heading_within": "best right cell's heading within 22.5 deg",
+    "s_per_image": "s / image",
 }  # fmt: skip
 
 
@@ -65,11 +80,30 @@ def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, 
     }  # fmt: skip
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| " + " | ".join(COLUMNS.values()) + " |", "|" + "---|" * len(COLUMNS)]
+def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights: Path, exif_strip: float) -> list[dict]:
+    """The learned and the classical cross-view stage on one blind site, scored as retrieval."""
+    name = scenario if scenario != "degraded" else f"degraded-{step}"
+    conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip)
+    truth = synthesize_site(conf, work / name / "truth" / name, heldout=seed in HELDOUT_SEEDS)
+    blind = blind_copy(truth, work / name / "blind" / name)
+    rows = []
+    for backend in ("learned", "classical"):
+        cv_conf = CrossviewConfig(backend=backend, learned=LearnedConfig(weights=str(weights)))
+        t0 = time.perf_counter()
+        hyps = crossview_run(blind, work / name / f"crossview-{backend}", cv_conf)
+        wall_s = time.perf_counter() - t0
+        score = score_retrieval(hyps, truth, cv_conf)
+        rows.append({"scenario": name, "backend": backend, "images": score.images, "recall_at_1": score.recall_at_1,
+                     "recall_at_5": score.recall_at_5, "heading_within": score.heading_within,
+                     "s_per_image": wall_s / max(len(hyps.images), 1)})  # fmt: skip
+    return rows
+
+
+def table(rows: list[dict], columns: dict[str, str] = COLUMNS) -> str:
+    lines = ["| " + " | ".join(columns.values()) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         cells = []
-        for key in COLUMNS:
+        for key in columns:
             v = r[key]
             cells.append("-" if v is None else f"{v:.3f}" if key == "scale_aligned" else f"{v:.2f}"
                          if isinstance(v, float) else str(v))  # fmt: skip
@@ -88,6 +122,7 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="keep the sites and runs in this folder")
     parser.add_argument("--results", type=Path, help="write the table here (markdown)")
     parser.add_argument("--append", action="store_true", help="append to --results instead of replacing it")
+    parser.add_argument("--retrieval", type=Path, metavar="RUN", help="measure the retriever trained in RUN instead")
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
@@ -99,13 +134,18 @@ def main() -> None:
             name = scenario if scenario != "degraded" else f"degraded-{step}"
             if args.only and name not in args.only:
                 continue
-            rows.append(run_scenario(scenario, step, args.seed, work, args.backend, args.exif_strip))
+            if args.retrieval:
+                rows += retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip)
+            else:
+                rows.append(run_scenario(scenario, step, args.seed, work, args.backend, args.exif_strip))
             print(json.dumps(rows[-1]), flush=True)
     kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
-    header = (f"Scenario suite, {kind} seed {args.seed}, backend {args.backend}, truth-free (reference/ and site.json "
+    what = f"Cross-view retrieval (learned: {args.retrieval})" if args.retrieval else "Scenario suite"
+    backend = "" if args.retrieval else f", backend {args.backend}"
+    header = (f"{what}, {kind} seed {args.seed}{backend}, truth-free (reference/ and site.json "
               f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images; commit {commit}"
               f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
-    text = header + "\n\n" + table(rows) + "\n"
+    text = header + "\n\n" + table(rows, RETRIEVAL_COLUMNS if args.retrieval else COLUMNS) + "\n"
     print(text)
     if args.results:
         args.results.parent.mkdir(parents=True, exist_ok=True)

@@ -116,3 +116,20 @@ def test_bad_config_files_give_one_line_errors(tmp_path, toml, message):
     result = satsfm("run", "--config", path, "--print-config")
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_synth_seeds_writes_a_collection_one_site_per_seed(tmp_path):
+    result = satsfm("synth", "sparse", "--seeds", "100-101", "--images", "2", "--half-extent", "40",
+                    "--out", tmp_path / "sites")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in (tmp_path / "sites").iterdir()) == ["sparse-100", "sparse-101"]
+    assert len(list((tmp_path / "sites" / "sparse-101" / "ground").iterdir())) == 2
+    bad = satsfm("synth", "--seeds", "9-x", "--out", tmp_path / "bad")
+    assert bad.returncode == 2 and bad.stderr.strip() == "satsfm: error: --seeds takes A-B or A, got '9-x'"
+    heldout = satsfm("synth", "--seeds", "9000-9001", "--images", "2", "--out", tmp_path / "held")
+    assert heldout.returncode == 2 and "held-out seed" in heldout.stderr and not (tmp_path / "held").exists()
+
+
+def test_train_says_what_it_needs(tmp_path):
+    no_sites = satsfm("train", "retrieval", "--out", tmp_path / "run")
+    assert no_sites.returncode == 2 and "needs --sites" in no_sites.stderr

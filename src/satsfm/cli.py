@@ -26,6 +26,7 @@ RUN_ALIASES = {
     "crossview.top_k": ("--top-k",),
     "crossview.seed": ("--seed",),
     "sfm.num_threads": ("--threads",),
+    "crossview.learned.weights": ("--weights",),
     **{f"crossview.simulated.{name}": (f"--sim-{name.replace('_', '-')}",)
        for name in ("outlier_rate", "doppel_rate", "sigma_m", "sigma_deg", "topk_recall")},
 }  # fmt: skip
@@ -45,9 +46,14 @@ def _configured(p: argparse.ArgumentParser, cls: type, aliases: Mapping[str, tup
 
 
 def _resolved(args: argparse.Namespace) -> Any:
-    from satsfm.settings import resolve
+    from satsfm.learned.config import TrainConfig, preset_config
+    from satsfm.settings import read_toml, resolve
 
-    return resolve(args.config_class, args, args.config)
+    base = None
+    if args.config_class is TrainConfig:  # a preset's values under the file's and the flags'
+        name = getattr(args, "preset", None) or (read_toml(args.config) if args.config else {}).get("preset")
+        base = preset_config(name or TrainConfig.preset)
+    return resolve(args.config_class, args, args.config, base)
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
@@ -94,12 +100,61 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed_range(text: str) -> range:
+    """``A-B`` (both included) or ``A``."""
+    first, _, last = text.partition("-")
+    try:
+        seeds = range(int(first), int(last or first) + 1)
+    except ValueError:
+        raise SatsfmError(f"--seeds takes A-B or A, got {text!r}") from None
+    if not seeds:
+        raise SatsfmError(f"--seeds {text}: the range is empty")
+    return seeds
+
+
 def _cmd_synth(args: argparse.Namespace, conf: Any) -> int:
+    from satsfm.synthetic.config import check_seed
     from satsfm.synthetic.generate import synthesize_site
 
-    out = synthesize_site(conf, args.out, overwrite=args.overwrite, heldout=args.heldout)
-    print(f"synthetic {conf.scenario} site written to {out}")
+    if args.seeds is None:
+        out = synthesize_site(conf, args.out, overwrite=args.overwrite, heldout=args.heldout)
+        print(f"synthetic {conf.scenario} site written to {out}")
+        return 0
+    seeds = _seed_range(args.seeds)
+    for seed in seeds:  # all refused before any is written
+        check_seed(seed, args.heldout)
+    for seed in seeds:  # a collection, e.g. to train on: one site per seed
+        out = synthesize_site(dataclasses.replace(conf, seed=seed), args.out / f"{conf.scenario}-{seed}",
+                              overwrite=args.overwrite, heldout=args.heldout)  # fmt: skip
+        log.info("synth: %s", out)
+    print(f"{len(seeds)} synthetic {conf.scenario} sites written to {args.out}/{conf.scenario}-<seed>")
     return 0
+
+
+def _cmd_train(args: argparse.Namespace, conf: Any) -> int:
+    from satsfm.learned.backend import require_torch
+
+    require_torch()
+    from satsfm.learned.train import train_retrieval
+
+    if not args.sites:
+        raise SatsfmError("satsfm train retrieval needs --sites DIR [DIR ...] (posed sites: reference/ as labels)")
+    sites = [site for d in args.sites for site in _site_folders(d)]
+    weights = train_retrieval(sites, args.out, conf, resume=args.resume)
+    print(f"retriever trained on {len(sites)} sites: {weights}")
+    return 0
+
+
+def _site_folders(path: Path) -> list[Path]:
+    """A site folder, or a folder of site folders (``satsfm synth --seeds``)."""
+    if not path.is_dir():
+        raise SatsfmError(f"site folder {path} not found")
+    if (path / "ground").is_dir() or (path / "maxar").is_dir():
+        return [path]
+    children = sorted(c for c in path.iterdir() if c.is_dir())
+    if not children:
+        raise SatsfmError(f"{path} holds no site folder")
+    return children
 
 
 def _cmd_sfm(args: argparse.Namespace, conf: Any) -> int:
@@ -197,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     from satsfm.alignment.split import AlignConfig
     from satsfm.config import BatchConfig, DemoConfig, RunConfig
     from satsfm.crossview.config import CrossviewConfig
+    from satsfm.learned.config import TrainConfig
     from satsfm.sfm.config import SfmConfig
     from satsfm.synthetic.config import SynthConfig
 
@@ -251,6 +307,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="site folder to write")
     p.add_argument("--overwrite", action="store_true", help="replace a site already in --out")
     p.add_argument("--heldout", action="store_true", help="allow a held-out seed (9001-9010), to measure on it")
+    p.add_argument("--seeds", help="A-B: one site per seed into OUT/<scenario>-<seed>/ (a training collection)")
+
+    p = _subcommand(sub, "train", "train a learned cross-view model on posed sites (their reference/ the labels)",
+                    _cmd_train)  # fmt: skip
+    configured.append((p, TrainConfig, {"model.backbone_weights": ("--backbone-weights",)}))
+    p.add_argument("model_name", choices=("retrieval",), help="which model: retrieval (the dense retriever)")
+    p.add_argument("--sites", type=Path, nargs="+", metavar="DIR", help="posed sites, or folders of them")
+    p.add_argument("--out", type=Path, help="training run folder (weights, config, metrics, curves)")
+    p.add_argument("--resume", action="store_true", help="go on from the run folder's last finished epoch")
 
     p = _subcommand(sub, "evaluate", "the paper's tables and error CDFs of a run folder against reference/",
                     _cmd_evaluate)  # fmt: skip

@@ -206,9 +206,10 @@ def given_settings(args: argparse.Namespace, cls: type, prefix: str = "") -> dic
     return out
 
 
-def resolve(cls: type, args: argparse.Namespace, config_path: str | Path | None = None) -> Any:
-    """Config ``cls`` from its defaults, then a TOML file, then the flags given (each overriding the last)."""
-    conf = cls()
+def resolve(cls: type, args: argparse.Namespace, config_path: str | Path | None = None, base: Any = None) -> Any:
+    """Config ``cls`` from its defaults (or ``base``), then a TOML file, then the flags given (each
+    overriding the last)."""
+    conf = cls() if base is None else base
     if config_path is not None:
         conf = from_mapping(cls, read_toml(config_path), "", conf)
     return from_mapping(cls, given_settings(args, cls), "", conf)

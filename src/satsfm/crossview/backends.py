@@ -8,6 +8,7 @@ is built by :func:`make_backend` from the stage's config, which holds its settin
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from functools import cached_property
@@ -117,16 +118,26 @@ def backend_settings(conf: CrossviewConfig) -> dict:
     """What the chosen backend runs with, and whether it is a simulation (recorded with its hypotheses)."""
     section = conf.backend_conf()
     settings = {} if section is None else asdict(section)
+    if conf.backend == "learned":  # retrained weights in the same folder are other hypotheses
+        from satsfm.learned.backend import weights_of
+
+        weights, _ = weights_of(conf.learned.weights)
+        settings["weights_sha1"] = hashlib.sha1(weights.read_bytes()).hexdigest()
     return {"simulation": conf.backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}
 
 
 def make_backend(conf: CrossviewConfig) -> Backend:
     """The backend ``conf.backend`` names, with its settings; a one-line error for an unknown one."""
     from satsfm.crossview.classical import ClassicalBackend
+    from satsfm.crossview.config import BACKENDS
     from satsfm.crossview.simulated import SimulatedBackend
 
     if conf.backend == "classical":
         return ClassicalBackend(conf.top_k, conf.seed, conf.classical)
     if conf.backend == "simulated":
         return SimulatedBackend(conf.top_k, conf.seed, conf.simulated)
-    raise SatsfmError(f"unknown cross-view backend {conf.backend!r} (known: classical, simulated)")
+    if conf.backend == "learned":
+        from satsfm.learned.backend import LearnedBackend
+
+        return LearnedBackend(conf.top_k, conf.seed, conf.learned)
+    raise SatsfmError(f"unknown cross-view backend {conf.backend!r} (known: {', '.join(BACKENDS)})")

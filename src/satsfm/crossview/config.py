@@ -6,6 +6,9 @@ from dataclasses import asdict, dataclass, field
 
 from satsfm.crossview.classical.config import ClassicalConfig
 from satsfm.errors import SatsfmError
+from satsfm.learned.config import LearnedConfig
+
+BACKENDS = ("classical", "learned", "simulated")
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,9 @@ class CrossviewConfig:
     """What the cross-view stage does."""
 
     backend: str = "classical"
-    """Which backend makes the hypotheses: ``classical`` (training-free) or ``simulated`` (drawn from the
-    site's truth by ``simulated``'s noise model, labelled as a simulation everywhere)."""
+    """Which backend makes the hypotheses: ``classical`` (training-free), ``learned`` (a trained retriever,
+    ``satsfm train retrieval``) or ``simulated`` (drawn from the site's truth by ``simulated``'s noise model,
+    labelled as a simulation everywhere)."""
     top_k: int = 5
     """Hypotheses per image."""
     cell_m: float = 70.0
@@ -49,10 +53,11 @@ class CrossviewConfig:
     """Seed of the backend's random choices (the vanishing point's RANSAC; the simulation's draws)."""
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     simulated: SimulatedConfig = field(default_factory=SimulatedConfig)
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
 
-    def backend_conf(self) -> ClassicalConfig | SimulatedConfig | None:
+    def backend_conf(self) -> ClassicalConfig | SimulatedConfig | LearnedConfig | None:
         """The chosen backend's own settings (None for a backend without them)."""
-        return getattr(self, self.backend, None) if self.backend in ("classical", "simulated") else None
+        return getattr(self, self.backend, None) if self.backend in BACKENDS else None
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -14,6 +14,15 @@ HELDOUT_SEEDS = range(9001, 9011)
 """Seeds of the held-out sites: only ``benchmarks/heldout.py`` makes them (``synthesize_site(...,
 heldout=True)``); tests, the demo and tuning use other seeds, so the figures it reports were tuned on
 nothing it measures."""
+
+
+def check_seed(seed: int, heldout: bool) -> None:
+    """A one-line error for a held-out seed unless ``heldout`` says the site is made to measure on it."""
+    if seed in HELDOUT_SEEDS and not heldout:
+        raise SatsfmError(f"seed {seed} is a held-out seed ({HELDOUT_SEEDS.start}-{HELDOUT_SEEDS.stop - 1}): "
+                          "only the held-out benchmark makes those sites (--heldout)")  # fmt: skip
+
+
 DEFAULT_IMAGES = {"campus": 60, "two-zones": 60, "degraded": 60, "sparse": 25, "large": 320}
 
 

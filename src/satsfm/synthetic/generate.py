@@ -30,7 +30,7 @@ from satsfm.geo.raster import write_geotiff
 from satsfm.geo.utm import meridian_convergence_deg, utm_crs_for
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.wriva import WrivaExtrinsics, WrivaMetadata, write_metadata
-from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
+from satsfm.synthetic.config import SynthConfig, check_seed
 from satsfm.synthetic.degrade import DEGRADED_FRACTION, KINDS, degrade
 from satsfm.synthetic.devices import draw_devices
 from satsfm.synthetic.layouts import build_layout
@@ -161,9 +161,7 @@ def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool =
     """Generate the site described by ``conf`` into ``out_dir`` and return ``out_dir``. A seed of
     ``HELDOUT_SEEDS`` is refused unless ``heldout`` says the site is made to measure held-out figures."""
     conf = conf.validated()
-    if conf.seed in HELDOUT_SEEDS and not heldout:
-        raise SatsfmError(f"seed {conf.seed} is a held-out seed ({HELDOUT_SEEDS.start}-{HELDOUT_SEEDS.stop - 1}): "
-                          "only the held-out benchmark makes those sites (--heldout)")  # fmt: skip
+    check_seed(conf.seed, heldout)
     out_dir = _prepare_output(Path(out_dir), overwrite)
     started = time.perf_counter()
     scene = make_scene(conf)

@@ -1,0 +1,119 @@
+"""The learned retriever's cost on this machine: a training collection made (``satsfm synth --seeds``, tuning
+seeds, campus and degraded step 4 mixed, two generators at a time), ``satsfm train retrieval --preset
+cpu-tiny`` on it, then its inference on a 420 m search area once the satellite is embedded (seconds per
+image on one core, and the process's peak memory). Writes the table to ``--results``.
+
+Run by hand (not a test), on a machine otherwise idle:
+
+    python benchmarks/train_bench.py [--out DIR] [--campus 100-105] [--degraded 106-109]
+                                     [--results benchmarks/results/train.md]
+
+The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SATSFM = [sys.executable, "-m", "satsfm"]
+
+
+def timed(commands: list[list[str]], parallel: int = 1) -> float:
+    """Run the commands, ``parallel`` at a time; their wall time, seconds."""
+    t0 = time.perf_counter()
+    pending = list(commands)
+    running: list[subprocess.Popen] = []
+    while pending or running:
+        while pending and len(running) < parallel:
+            running.append(subprocess.Popen(pending.pop(0), stdout=subprocess.DEVNULL))
+        running[0].wait()
+        if running[0].returncode:
+            raise SystemExit(f"failed: {' '.join(running[0].args)}")
+        running.pop(0)
+    return time.perf_counter() - t0
+
+
+def inference(run: Path, work: Path) -> tuple[float, float, float]:
+    """Seconds to embed a 420 m search area, seconds per image after it (one torch thread), peak MiB."""
+    code = f"""
+import resource, time, sys
+from satsfm.crossview.backends import make_backend
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.pipeline import image_queries, search_area
+from satsfm.io.site import load_site
+from satsfm.learned.config import LearnedConfig
+site = load_site({str(work / "area-420")!r}, require_rasters=True)
+conf = CrossviewConfig(backend="learned", learned=LearnedConfig(weights={str(run)!r}, threads=1))
+backend, area = make_backend(conf), search_area(site, conf)
+t0 = time.perf_counter(); backend.satellite(area); embed = time.perf_counter() - t0
+queries = image_queries(site)
+t0 = time.perf_counter()
+for q in queries:
+    backend.localize(q, area)
+per_image = (time.perf_counter() - t0) / len(queries)
+print(embed, per_image, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+    embed, per_image, peak = map(float, out.split()[-3:])
+    return embed, per_image, peak
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("train-bench"))
+    parser.add_argument("--campus", default="100-105", help="campus seeds (tuning seeds only)")
+    parser.add_argument("--degraded", default="106-109", help="degraded --step 4 seeds")
+    parser.add_argument("--results", type=Path)
+    args = parser.parse_args()
+    sites = args.out / "sites"
+    commands = []
+    for scenario, seeds, extra in (("campus", args.campus, []), ("degraded", args.degraded, ["--step", "4"])):
+        first, _, last = seeds.partition("-")
+        for seed in range(int(first), int(last or first) + 1):  # one command per site, two at a time
+            commands.append([*SATSFM, "synth", scenario, *extra, "--seed", str(seed),
+                             "--out", str(sites / f"{scenario}-{seed}")])  # fmt: skip
+    data_s = timed(commands, parallel=2)
+    train_s = timed([[*SATSFM, "train", "retrieval", "--sites", str(sites), "--out", str(args.out / "run"),
+                      "--preset", "cpu-tiny"]])  # fmt: skip
+    with (args.out / "run" / "metrics.csv").open() as f:
+        last = list(csv.DictReader(f))[-1]
+    crop_m = json.loads((args.out / "run" / "config.json").read_text())["train"]["crop_m"]
+    timed([[*SATSFM, "synth", "campus", "--seed", "110", "--images", "10", "--half-extent", "210",
+            "--out", str(args.out / "area-420")]])  # fmt: skip
+    embed_s, per_image_s, peak_mib = inference(args.out / "run", args.out)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    text = "\n".join([
+        f"The learned retriever's cost, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}); commit "
+        f"{commit}, {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/train_bench.py`.",
+        "",
+        "| step | seconds |",
+        "|---|---|",
+        f"| training collection: {len(commands)} sites (campus {args.campus}, degraded step 4 {args.degraded}) "
+        f"| {data_s:.0f} |",
+        f"| `satsfm train retrieval --preset cpu-tiny` ({last['epoch']} epochs, {last['steps']} steps) "
+        f"| {train_s:.0f} |",
+        f"| both (target <= 1800) | {data_s + train_s:.0f} |",
+        f"| embedding a 420 m search area (once per site) | {embed_s:.1f} |",
+        f"| inference per image, one core, after it (target <= 0.2) | {per_image_s:.2f} |",
+        "",
+        f"Last epoch: training loss {float(last['train_loss']):.3f}, validation loss {float(last['val_loss']):.3f}, "
+        f"validation samples placed within 5 m and 22.5 deg in their {crop_m:g} m crop "
+        f"{100 * float(last['val_within_5m']):.0f}%. Peak memory of the inference process: {peak_mib:.0f} MiB.",
+    ]) + "\n"  # fmt: skip
+    print(text)
+    if args.results:
+        args.results.parent.mkdir(parents=True, exist_ok=True)
+        args.results.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

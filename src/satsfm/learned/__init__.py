@@ -1,0 +1,3 @@
+"""Learned cross-view models (``satsfm[learned]``: PyTorch, timm, safetensors and the EfficientNet-Lite0
+wheels): their settings (``config``, torch-free), what they see (``data``), the dense retriever
+(``model``), its training (``train``) and its use as the ``learned`` cross-view backend (``backend``)."""

@@ -1,0 +1,92 @@
+"""Training on posed sites (tiny: few images, one or two epochs) and the trained retriever as a backend."""
+
+import csv
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import time
+
+import pytest
+
+from satsfm.cli import main
+from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.errors import SatsfmError
+from satsfm.learned.config import LearnedConfig, TrainConfig
+from satsfm.learned.train import train_retrieval
+from satsfm.settings import to_toml
+
+TINY = dataclasses.replace(TrainConfig(), epochs=1, batch_size=2, max_images_per_site=4, crop_m=48.0,
+                           crop_jitter_m=8.0, model=dataclasses.replace(TrainConfig().model, feature_dim=8,
+                                                                        headings=8))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def trained(campus_walk, one_camera_walk, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "run"
+    train_retrieval([campus_walk, one_camera_walk], out, TINY)
+    return out
+
+
+def test_a_run_folder_holds_weights_config_metrics_and_curves(trained, campus_walk, one_camera_walk):
+    record = json.loads((trained / "config.json").read_text())
+    assert record["train"]["model"]["feature_dim"] == 8 and len(record["val_sites"]) == 1
+    assert sorted(record["train_sites"] + record["val_sites"]) == sorted(map(str, (campus_walk, one_camera_walk)))
+    with (trained / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["epoch"] for r in rows] == ["1"] and rows[0]["steps"] == "2" and float(rows[0]["train_loss"]) > 0
+    assert (trained / "model.safetensors").stat().st_size > 100_000 and (trained / "curves.png").stat().st_size > 0
+
+
+def test_same_seed_same_weights(trained, campus_walk, one_camera_walk, tmp_path):
+    again = tmp_path / "again"
+    train_retrieval([campus_walk, one_camera_walk], again, TINY)
+    assert (again / "model.safetensors").read_bytes() == (trained / "model.safetensors").read_bytes()
+
+
+def test_a_run_killed_after_its_first_epoch_resumes_to_the_uninterrupted_weights(campus_walk, one_camera_walk,
+                                                                                  tmp_path):  # fmt: skip
+    conf = dataclasses.replace(TINY, epochs=2, max_images_per_site=12)
+    straight = tmp_path / "straight"
+    train_retrieval([campus_walk, one_camera_walk], straight, conf)
+    (tmp_path / "conf.toml").write_text(to_toml(conf))
+    command = [sys.executable, "-m", "satsfm", "train", "retrieval", "--sites", str(campus_walk), str(one_camera_walk),
+               "--out", str(tmp_path / "killed"), "--config", str(tmp_path / "conf.toml")]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = tmp_path / "killed" / "metrics.csv"
+    while process.poll() is None and not (metrics.exists() and metrics.read_text().count("\n") >= 2):
+        time.sleep(0.02)
+    process.kill()
+    process.wait()
+    assert metrics.read_text().count("\n") == 2, "the run ended before it could be killed in its second epoch"
+    assert main(command[3:] + ["--resume"]) == 0
+    assert (tmp_path / "killed" / "model.safetensors").read_bytes() == (straight / "model.safetensors").read_bytes()
+    assert metrics.read_text().count("\n") == 3
+
+
+def test_training_refuses_what_it_cannot_use(campus_walk, trained, tmp_path, capsys):
+    with pytest.raises(SatsfmError, match="at least 2 sites"):
+        train_retrieval([campus_walk], tmp_path / "one", TINY)
+    with pytest.raises(SatsfmError, match="holds a training run already"):
+        train_retrieval([campus_walk, campus_walk], trained, TINY)
+    assert main(["train", "retrieval", "--sites", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")]) == 2
+    assert "site folder" in capsys.readouterr().err
+    assert main(["train", "retrieval", "--sites", str(campus_walk), "--out", str(tmp_path / "r"),
+                 "--preset", "huge"]) == 2  # fmt: skip
+    assert "unknown training preset 'huge'" in capsys.readouterr().err
+
+
+def test_the_learned_backend_gives_top_k_placements_flagged_retrieval_only(trained, campus_walk, tmp_path):
+    conf = dataclasses.replace(CrossviewConfig(), backend="learned", top_k=3,
+                               learned=LearnedConfig(weights=str(trained)))  # fmt: skip
+    hyps = crossview_run(campus_walk, tmp_path / "out", conf)
+    assert len(hyps.images) == 14
+    for image in hyps.images.values():
+        assert len(image.hypotheses) == 3 and image.status.startswith("retrieval only")
+        assert 0.0 < image.confidence <= 1.0
+        positions = [(h.east_m, h.north_m) for h in image.hypotheses]
+        assert all(math.dist(a, b) >= 35.0 for k, a in enumerate(positions) for b in positions[k + 1 :])
+    with pytest.raises(SatsfmError, match="needs trained weights"):
+        crossview_run(campus_walk, tmp_path / "none", dataclasses.replace(conf, learned=LearnedConfig()))
