@@ -69,7 +69,8 @@ def test_crop_at_the_true_pose_holds_the_camera_ground_point(training_site):
 
 def test_satellite_crops_are_whole_feature_pixels_and_zero_outside(training_site):
     sample = training_site.sample(0, STILL, np.random.default_rng(0))
-    assert sample.satellite.shape == (192, 192, 3) and sample.satellite_valid.shape == (192, 192)
+    size = round(STILL.crop_m / training_site.model.resolution_m)  # 64 m at 0.5 m: 32 feature pixels of 4
+    assert size % 4 == 0 and sample.satellite.shape == (size, size, 3) and sample.satellite_valid.shape == (size, size)
     assert sample.bev.shape == (64, 64, 3) and sample.bev_valid.any()
     image = training_site.images[0]
     image_bgr, K = undistorted_bgr(image.path, image.intrinsics)

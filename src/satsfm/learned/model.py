@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.fft import next_fast_len
 from torch import nn
 
 from satsfm.errors import SatsfmError
@@ -146,15 +147,19 @@ def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int]) -> tor
 def correlate(satellite: torch.Tensor, templates: torch.Tensor) -> torch.Tensor:
     """``scores[b, r, i, j] = sum_{c,u,v} templates[b, r, c, v, u] satellite[b, c, i + v - R, j + u - R]``
     (zero outside the satellite) by FFT: satellite ``(B, D, H, W)``, templates ``(B, R', D, T, T)``,
-    ``T = 2 R + 1``; returns ``(B, R', H, W)``."""
+    ``T = 2 R + 1``; returns ``(B, R', H, W)``. The transforms are zero-padded to sizes of small primes
+    that hold a template's reach beyond the satellite, so nothing wraps round."""
     _, _, height, width = satellite.shape
-    size_t = templates.shape[-1]
-    radius = size_t // 2
-    n_rows, n_cols = height + radius + 1, width + radius + 1
-    canvas = F.pad(templates, (0, n_cols - size_t, 0, n_rows - size_t))
-    canvas = torch.roll(canvas, shifts=(-radius, -radius), dims=(-2, -1))
-    spectrum = torch.fft.rfft2(satellite, s=(n_rows, n_cols)).unsqueeze(1)
-    product = (spectrum * torch.conj(torch.fft.rfft2(canvas))).sum(dim=2)
+    radius = templates.shape[-1] // 2
+    n_rows, n_cols = next_fast_len(height + radius + 1, real=True), next_fast_len(width + radius + 1, real=True)
+    spectrum = torch.fft.rfft2(satellite, s=(n_rows, n_cols))
+    # the templates' centres moved to the origin: their spectra times exp(2 pi i k R / n) along each axis
+    k_rows = torch.arange(n_rows, dtype=torch.float64) * (2 * math.pi * radius / n_rows)
+    k_cols = torch.arange(n_cols // 2 + 1, dtype=torch.float64) * (2 * math.pi * radius / n_cols)
+    angle = (k_rows[:, None] + k_cols[None, :]).to(satellite.dtype).to(satellite.device)
+    shift = torch.polar(torch.ones_like(angle), angle)
+    kernels = torch.fft.rfft2(templates, s=(n_rows, n_cols)) * shift
+    product = torch.einsum("bdhw,brdhw->brhw", spectrum, torch.conj(kernels))
     return torch.fft.irfft2(product, s=(n_rows, n_cols))[..., :height, :width]
 
 
