@@ -41,10 +41,12 @@ def timed(commands: list[list[str]], parallel: int = 1) -> float:
     return time.perf_counter() - t0
 
 
-def inference(run: Path, work: Path) -> tuple[float, float, float]:
-    """Seconds to embed a 420 m search area, seconds per image after it (one torch thread), peak MiB."""
+def inference(run: Path, work: Path) -> tuple[float, float, float, float]:
+    """Seconds to embed a 420 m search area, seconds per image after it on one thread (each image's pitch
+    and roll from its vertical vanishing point, as without SfM; and given, as SfM gives them: a level
+    camera, the cost the same at any pitch), the process's peak MiB."""
     code = f"""
-import resource, time, sys
+import dataclasses, resource, time
 from satsfm.crossview.backends import make_backend
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import image_queries, search_area
@@ -59,12 +61,20 @@ t0 = time.perf_counter()
 for q in queries:
     backend.localize(q, area)
 per_image = (time.perf_counter() - t0) / len(queries)
-print(embed, per_image, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+t0 = time.perf_counter()
+for q in queries:
+    backend.localize(dataclasses.replace(q, gravity_pitch_roll_deg=(0.0, 0.0)), area)
+with_gravity = (time.perf_counter() - t0) / len(queries)
+print(embed, per_image, with_gravity, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
-    embed, per_image, peak = map(float, out.split()[-3:])
-    return embed, per_image, peak
+    embed, per_image, with_gravity, peak = map(float, out.split()[-4:])
+    return embed, per_image, with_gravity, peak
+
+
+def _commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 
 
 def main() -> None:
@@ -73,7 +83,22 @@ def main() -> None:
     parser.add_argument("--campus", default="100-105", help="campus seeds (tuning seeds only)")
     parser.add_argument("--degraded", default="106-109", help="degraded --step 4 seeds")
     parser.add_argument("--results", type=Path)
+    parser.add_argument(
+        "--inference-only",
+        action="store_true",
+        help="time the inference of the run already in --out (its training rows kept from --results)",
+    )
     args = parser.parse_args()
+    if args.inference_only:
+        embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out)
+        text = (f"Inference remeasured at commit {_commit()}, {time.strftime('%Y-%m-%d')} "
+                f"(`python benchmarks/train_bench.py --inference-only`): embedding {embed_s:.1f} s, per image "
+                f"{per_image_s:.2f} s with the vanishing point, {gravity_s:.2f} s with pitch and roll given, "
+                f"peak memory {peak_mib:.0f} MiB.\n")  # fmt: skip
+        print(text)
+        if args.results:
+            args.results.write_text(args.results.read_text() + "\n" + text)
+        return
     sites = args.out / "sites"
     commands = []
     for scenario, seeds, extra in (("campus", args.campus, []), ("degraded", args.degraded, ["--step", "4"])):
@@ -89,8 +114,8 @@ def main() -> None:
     crop_m = json.loads((args.out / "run" / "config.json").read_text())["train"]["crop_m"]
     timed([[*SATSFM, "synth", "campus", "--seed", "110", "--images", "10", "--half-extent", "210",
             "--out", str(args.out / "area-420")]])  # fmt: skip
-    embed_s, per_image_s, peak_mib = inference(args.out / "run", args.out)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out)
+    commit = _commit()
     text = "\n".join([
         f"The learned retriever's cost, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}); commit "
         f"{commit}, {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/train_bench.py`.",
@@ -103,7 +128,9 @@ def main() -> None:
         f"| {train_s:.0f} |",
         f"| both (target <= 1800) | {data_s + train_s:.0f} |",
         f"| embedding a 420 m search area (once per site) | {embed_s:.1f} |",
-        f"| inference per image, one core, after it (target <= 0.2) | {per_image_s:.2f} |",
+        f"| inference per image, one core, after it (target <= 0.2): pitch and roll from the vanishing point "
+        f"| {per_image_s:.2f} |",
+        f"| ... pitch and roll given (SfM's gravity) | {gravity_s:.2f} |",
         "",
         f"Last epoch: training loss {float(last['train_loss']):.3f}, validation loss {float(last['val_loss']):.3f}, "
         f"validation samples placed within 5 m and 22.5 deg in their {crop_m:g} m crop "

@@ -158,7 +158,8 @@ def correlate(satellite: torch.Tensor, templates: torch.Tensor) -> torch.Tensor:
     k_cols = torch.arange(n_cols // 2 + 1, dtype=torch.float64) * (2 * math.pi * radius / n_cols)
     angle = (k_rows[:, None] + k_cols[None, :]).to(satellite.dtype).to(satellite.device)
     shift = torch.polar(torch.ones_like(angle), angle)
-    kernels = torch.fft.rfft2(templates, s=(n_rows, n_cols)) * shift
+    # rfft2 in two passes, so that the first transforms only the template's own rows, not the zero padding
+    kernels = torch.fft.fft(torch.fft.rfft(templates, n=n_cols, dim=-1), n=n_rows, dim=-2) * shift
     product = torch.einsum("bdhw,brdhw->brhw", spectrum, torch.conj(kernels))
     return torch.fft.irfft2(product, s=(n_rows, n_cols))[..., :height, :width]
 
