@@ -86,7 +86,7 @@ def main() -> None:
     parser.add_argument(
         "--inference-only",
         action="store_true",
-        help="time the inference of the run already in --out (its training rows kept from --results)",
+        help="time the inference of the run already in --out, appended to --results",
     )
     args = parser.parse_args()
     if args.inference_only:
