@@ -86,3 +86,12 @@ def test_a_site_without_reference_is_refused_for_training(campus_walk, tmp_path)
     shutil.copytree(campus_walk, site, ignore=shutil.ignore_patterns("reference", "site.json"))
     with pytest.raises(SatsfmError, match="no reference/: training needs posed images"):
         TrainingSite(site, TrainConfig().model)
+
+
+def test_a_held_out_synthetic_site_is_refused_for_training(campus_walk, tmp_path):
+    site = tmp_path / "held-out"
+    shutil.copytree(campus_walk, site)
+    record = json.loads((site / "site.json").read_text())
+    (site / "site.json").write_text(json.dumps({**record, "seed": 9003}))
+    with pytest.raises(SatsfmError, match="held-out synthetic site"):
+        TrainingSite(site, TrainConfig().model)

@@ -4,7 +4,8 @@ training samples of posed sites.
 
 ENU image frame: pixel ``(col, row)``'s centre lies at ``east = east_min_m + (col + 0.5) * resolution_m``,
 ``north = north_max_m - (row + 0.5) * resolution_m``; headings are true azimuths (clockwise from north).
-Only ``TrainingSite`` reads a site's ``reference/``: the labels of training.
+Only ``TrainingSite`` reads a site's ``reference/`` (the labels of training) and ``site.json`` (refusing a
+held-out site).
 """
 
 from __future__ import annotations
@@ -21,9 +22,11 @@ from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import search_area
 from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.io.jsonfile import read_json_object
 from satsfm.io.site import load_site
 from satsfm.io.wriva import WrivaIntrinsics, read_metadata
 from satsfm.learned.config import RetrievalModelConfig, TrainConfig
+from satsfm.synthetic.config import HELDOUT_SEEDS
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,9 @@ class TrainingSite:
         site = load_site(site_dir, require_rasters=True)
         if not site.reference_paths:
             raise SatsfmError(f"site {site.root} has no reference/: training needs posed images (its labels)")
+        record = site.root / "site.json"
+        if record.exists() and read_json_object(record).get("seed") in HELDOUT_SEEDS:
+            raise SatsfmError(f"site {site.root} is a held-out synthetic site: it measures, it is never trained on")
         self.name = site.name
         self.area = search_area(site, CrossviewConfig())
         self.satellite = enu_image(self.area, model.resolution_m)
