@@ -60,11 +60,16 @@ def blind_copy(site: Path, out: Path) -> Path:
     return out
 
 
-def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, exif_strip: float) -> dict:
+def scenario_sites(scenario: str, step: int, seed: int, work: Path, exif_strip: float) -> tuple[str, Path, Path]:
+    """A scenario's name, its synthesized site (the truth) and that site's blind copy, under ``work/<name>/``."""
     name = scenario if scenario != "degraded" else f"degraded-{step}"
     conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip)
     truth = synthesize_site(conf, work / name / "truth" / name, heldout=seed in HELDOUT_SEEDS)
-    blind = blind_copy(truth, work / name / "blind" / name)
+    return name, truth, blind_copy(truth, work / name / "blind" / name)
+
+
+def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, exif_strip: float) -> dict:
+    name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
     out = work / name / "run"
     t0 = time.perf_counter()
     run(blind, out, RunConfig(crossview=CrossviewConfig(backend=backend)))
@@ -82,10 +87,7 @@ def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, 
 
 def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights: Path, exif_strip: float) -> list[dict]:
     """The learned and the classical cross-view stage on one blind site, scored as retrieval."""
-    name = scenario if scenario != "degraded" else f"degraded-{step}"
-    conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip)
-    truth = synthesize_site(conf, work / name / "truth" / name, heldout=seed in HELDOUT_SEEDS)
-    blind = blind_copy(truth, work / name / "blind" / name)
+    name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
     rows = []
     for backend in ("learned", "classical"):
         cv_conf = CrossviewConfig(backend=backend, learned=LearnedConfig(weights=str(weights)))

@@ -12,7 +12,8 @@ from satsfm.crossview.bev import overhead_to_bev
 from satsfm.errors import SatsfmError
 from satsfm.io.site import load_site
 from satsfm.learned.config import TrainConfig
-from satsfm.learned.data import TrainingSite, bev_grid, bev_of, undistorted_bgr
+from satsfm.learned.data import bev_grid, bev_of
+from satsfm.learned.samples import TrainingSite, undistorted_bgr
 
 STILL = dataclasses.replace(TrainConfig(), crop_jitter_m=0.0, pitch_jitter_deg=0.0, roll_jitter_deg=0.0,
                             height_jitter_m=0.0)  # fmt: skip

@@ -14,6 +14,17 @@ import cv2
 import numpy as np
 
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
+from satsfm.io.wriva import WrivaIntrinsics
+
+
+def undistorted(image: np.ndarray, intrinsics: WrivaIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """An image ``(H, W[, C])`` as its pinhole camera sees it (its distortion removed, the intrinsics scaled
+    to its size first) and that pinhole's 3x3 K."""
+    height, width = image.shape[:2]
+    k = intrinsics.scaled_to(width, height)
+    if k.has_distortion:
+        image = cv2.undistort(image, k.camera_matrix, k.opencv_distortion())
+    return image, k.camera_matrix
 
 
 @dataclass(frozen=True)

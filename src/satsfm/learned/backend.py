@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from satsfm.crossview.backends import Query, SearchArea, localize_each
+from satsfm.crossview.bev import undistorted
 from satsfm.crossview.classical.matcher import unreadable
 from satsfm.crossview.classical.view import pinhole, vertical
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
@@ -67,7 +68,8 @@ class LearnedBackend:
         self.top_k, self.seed, self.conf = top_k, seed, conf
         self.weights, self.model_conf = weights_of(conf.weights)
         self._model: Any = None
-        self._satellite: tuple[str, EnuImage, np.ndarray] | None = None  # site, image, features (D, H, W)
+        self._satellite: tuple[str, EnuImage, np.ndarray, np.ndarray] | None = None
+        """site, its ENU image, features ``(D, H, W)`` and the feature pixels on a raster ``(H, W)``"""
 
     def __getstate__(self) -> dict:  # the network is rebuilt where the backend is sent
         return {**self.__dict__, "_model": None}
@@ -85,8 +87,9 @@ class LearnedBackend:
             self._model = model.to(self.conf.device).eval()
         return self._model
 
-    def satellite(self, area: SearchArea) -> tuple[EnuImage, np.ndarray]:
-        """The area's ENU satellite image and its features, computed once."""
+    def satellite(self, area: SearchArea) -> tuple[EnuImage, np.ndarray, np.ndarray]:
+        """The area's ENU satellite image, its features ``(D, H, W)`` and which feature pixels lie on a
+        raster ``(H, W)``, computed once per site."""
         key = str(area.site_root)
         if self._satellite is None or self._satellite[0] != key:
             import torch
@@ -95,8 +98,11 @@ class LearnedBackend:
             with torch.no_grad():
                 rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(self.conf.device)
                 features = self.model().satellite_encoder(rgb)[0].cpu().numpy()
-            self._satellite = (key, image, features)
-        return self._satellite[1], self._satellite[2]
+            h, w = features.shape[1:]
+            on_raster = cv2.resize(image.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
+                                   interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
+            self._satellite = (key, image, features, on_raster)
+        return self._satellite[1:]
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
                      executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
@@ -110,16 +116,13 @@ class LearnedBackend:
         if image is None:
             return unreadable(query.stem, area)
         notes = ["retrieval only (no fine matcher yet)"]
-        height, width = image.shape[:2]
         k = query.intrinsics
         if k is None:
+            height, width = image.shape[:2]
             K = pinhole(width, height, self.conf.unknown_hfov_deg)
             notes.append(f"no intrinsics: hfov {self.conf.unknown_hfov_deg:g} deg assumed")
         else:
-            k = k.scaled_to(width, height) if k.width and k.height else k
-            if k.has_distortion:
-                image = cv2.undistort(image, k.camera_matrix, k.opencv_distortion())
-            K = k.camera_matrix
+            image, K = undistorted(image, k)
         if query.gravity_pitch_roll_deg is not None:
             pitch, roll = query.gravity_pitch_roll_deg
         elif (up := vertical(image, K, self.seed)) is not None:
@@ -129,15 +132,12 @@ class LearnedBackend:
             pitch, roll = self.conf.pitch_deg, 0.0
             notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")
         bev, valid = bev_of(image, K, pitch, roll, self.model_conf.camera_height_m, self.model_conf)
-        satellite, features = self.satellite(area)
+        satellite, features, on_raster = self.satellite(area)
         model = self.model()
         with torch.no_grad():
             templates, counts = model.templates(torch.from_numpy(bev).permute(2, 0, 1)[None],
                                                 torch.from_numpy(valid)[None])  # fmt: skip
             logits = model.scores(torch.from_numpy(features)[None], templates, counts)[0].numpy()
-        h, w = features.shape[1:]
-        on_raster = cv2.resize(satellite.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
-                               interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
         return self._hypotheses(query.stem, logits, on_raster, satellite, area, pitch, notes)
 
     def _hypotheses(self, stem: str, logits: np.ndarray, on_raster: np.ndarray, satellite: EnuImage,

@@ -30,8 +30,8 @@ from tqdm import tqdm
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.learned.config import TrainConfig
-from satsfm.learned.data import Sample, TrainingSite
 from satsfm.learned.model import Retriever, best_placement, nll_loss
+from satsfm.learned.samples import Sample, TrainingSite
 
 log = logging.getLogger(__name__)
 

@@ -16,6 +16,7 @@ from satsfm.crossview.bev import (
     ground_mask,
     ground_texture,
     ground_to_bev,
+    undistorted,
     with_ground_rows,
 )
 from satsfm.crossview.classical.config import ClassicalConfig
@@ -114,11 +115,8 @@ def prepare(query: Query, conf: ClassicalConfig, seed: int) -> Prepared | None:
         cameras = [(pinhole(width, height, hfov), f"hfov {hfov:g} deg") for hfov in hfovs]
         notes.append(f"no intrinsics: field of view searched over {', '.join(f'{h:g}' for h in hfovs)} deg")
     else:
-        if k.width and k.height and (k.width, k.height) != (width, height):
-            k = k.scaled_to(width, height)
-        if k.has_distortion:
-            image = cv2.undistort(image, k.camera_matrix, k.opencv_distortion())
-        cameras = [(k.camera_matrix, "")]
+        image, K = undistorted(image, k)
+        cameras = [(K, "")]
     ground_rows = query.ground_rows_px
     if ground_rows is not None and len(ground_rows) != width:
         ground_rows = None
