@@ -11,17 +11,27 @@ from safetensors.torch import load_file, save_file
 
 from satsfm.errors import SatsfmError
 from satsfm.learned.config import RetrievalModelConfig
-from satsfm.learned.model import Encoder, Retriever, correlate, nll_loss, template_radius
+from satsfm.learned.model import Encoder, Retriever, SatelliteSpectra, correlate, nll_loss, template_radius
 
 TINY = dataclasses.replace(RetrievalModelConfig(), feature_dim=8, headings=8)
 
 
-def test_fft_correlation_equals_direct_correlation():
+def test_fft_correlation_of_the_quarter_turned_templates_equals_direct_correlation():
+    """Templates of the first quarter's headings against satellite features, equal (1e-9) to each heading's
+    own canvas correlated directly, on a satellite that is not square."""
+    torch.manual_seed(0)
+    model = Retriever(dataclasses.replace(TINY, pretrained=False)).double().eval()
     gen = torch.Generator().manual_seed(0)
-    satellite = torch.randn(2, 3, 20, 17, generator=gen, dtype=torch.float64)
-    templates = torch.randn(2, 4, 3, 7, 7, generator=gen, dtype=torch.float64)
-    direct = torch.stack([F.conv2d(satellite[b : b + 1], templates[b], padding=3)[0] for b in range(2)])
-    assert torch.allclose(correlate(satellite, templates), direct, atol=1e-9)
+    bev = torch.rand(2, 3, 64, 64, generator=gen, dtype=torch.float64)
+    bev_valid = torch.rand(2, 64, 64, generator=gen) > 0.2
+    satellite = torch.randn(2, TINY.feature_dim, 30, 23, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        base, _ = model.templates(bev, bev_valid)
+        every, _ = model.templates(bev, bev_valid, every_heading=True)
+        radius = every.shape[-1] // 2
+        direct = torch.stack([F.conv2d(satellite[b : b + 1], every[b], padding=radius)[0] for b in range(2)])
+        assert base.shape[1] == TINY.headings // 4
+        assert torch.allclose(correlate(SatelliteSpectra.of(satellite, radius), base), direct, atol=1e-9)
 
 
 def test_a_bev_feature_ahead_of_the_camera_lands_ahead_at_each_heading():
@@ -35,7 +45,8 @@ def test_a_bev_feature_ahead_of_the_camera_lands_ahead_at_each_heading():
     row, col = int((conf.bev_far_m - 10.0) / res), w // 2  # the cell's centre: 10 +- 1 m ahead, 1 m right
     features[0, 0, row, col] = 1.0
     model.bev_encoder.forward = lambda rgb: features  # only the turning is under test here
-    turned, _ = model.templates(torch.zeros(1, 3, 4 * h, 4 * w), torch.ones(1, 4 * h, 4 * w, dtype=torch.bool))
+    turned, _ = model.templates(torch.zeros(1, 3, 4 * h, 4 * w), torch.ones(1, 4 * h, 4 * w, dtype=torch.bool),
+                                every_heading=True)  # fmt: skip
     radius = template_radius(conf)
     for heading_index, (east_m, north_m) in enumerate([(1.0, 11.0), (11.0, -1.0), (-1.0, -11.0), (-11.0, 1.0)]):
         canvas = turned[0, heading_index, 0]
@@ -97,3 +108,8 @@ def test_a_timm_backbone_from_a_local_weights_file(tmp_path):
     encoder = Encoder(dataclasses.replace(TINY, backbone="resnet18", backbone_weights=weights))
     assert torch.equal(encoder.backbone.net.conv1.weight, source.conv1.weight)
     assert encoder(torch.rand(1, 3, 64, 64)).shape == (1, TINY.feature_dim, 16, 16)
+
+
+def test_headings_that_are_not_a_multiple_of_4_are_a_one_line_error():
+    with pytest.raises(SatsfmError, match="multiple of 4"):
+        dataclasses.replace(TINY, headings=6)

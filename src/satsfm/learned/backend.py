@@ -2,10 +2,11 @@
 search area, its best placements at least ``peak_separation_m`` apart as the hypotheses (position, the
 coarse heading, the logit as score), flagged ``retrieval only`` until a fine matcher refines them.
 
-The satellite's features are computed once per site (before the images are sent to an executor); each
-image's BEV uses its SfM gravity, else its vertical vanishing point, else ``pitch_deg``; its camera as
-the query has it, else a pinhole of ``unknown_hfov_deg``. The confidence is the softmax probability of
-the placements within ``peak_separation_m`` of the top one. Nothing here reads ``reference/``.
+The satellite's features and their spectra are computed once per site (before the images are sent to an
+executor); each image's BEV uses its SfM gravity, else its vertical vanishing point, else ``pitch_deg``;
+its camera as the query has it, else a pinhole of ``unknown_hfov_deg``. The confidence is the softmax
+probability of the placements within ``peak_separation_m`` of the top one. Nothing here reads
+``reference/``.
 """
 
 from __future__ import annotations
@@ -68,8 +69,9 @@ class LearnedBackend:
         self.top_k, self.seed, self.conf = top_k, seed, conf
         self.weights, self.model_conf = weights_of(conf.weights)
         self._model: Any = None
-        self._satellite: tuple[str, EnuImage, np.ndarray, np.ndarray] | None = None
-        """site, its ENU image, features ``(D, H, W)`` and the feature pixels on a raster ``(H, W)``"""
+        self._satellite: tuple[str, EnuImage, Any, np.ndarray] | None = None
+        """site, its ENU image, its features' spectra (``model.SatelliteSpectra``) and the feature pixels on
+        a raster ``(H, W)``"""
 
     def __getstate__(self) -> dict:  # the network is rebuilt where the backend is sent
         return {**self.__dict__, "_model": None}
@@ -87,21 +89,24 @@ class LearnedBackend:
             self._model = model.to(self.conf.device).eval()
         return self._model
 
-    def satellite(self, area: SearchArea) -> tuple[EnuImage, np.ndarray, np.ndarray]:
-        """The area's ENU satellite image, its features ``(D, H, W)`` and which feature pixels lie on a
-        raster ``(H, W)``, computed once per site."""
+    def satellite(self, area: SearchArea) -> tuple[EnuImage, Any, np.ndarray]:
+        """The area's ENU satellite image, its features' spectra (``model.SatelliteSpectra``) and which
+        feature pixels lie on a raster ``(H, W)``, computed once per site."""
         key = str(area.site_root)
         if self._satellite is None or self._satellite[0] != key:
             import torch
 
+            from satsfm.learned.model import SatelliteSpectra, template_radius
+
             image = enu_image(area, self.model_conf.resolution_m)
             with torch.no_grad():
                 rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(self.conf.device)
-                features = self.model().satellite_encoder(rgb)[0].cpu().numpy()
-            h, w = features.shape[1:]
+                features = self.model().satellite_encoder(rgb)
+                spectra = SatelliteSpectra.of(features, template_radius(self.model_conf))
+            h, w = features.shape[2:]
             on_raster = cv2.resize(image.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
                                    interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
-            self._satellite = (key, image, features, on_raster)
+            self._satellite = (key, image, spectra, on_raster)
         return self._satellite[1:]
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
@@ -132,12 +137,12 @@ class LearnedBackend:
             pitch, roll = self.conf.pitch_deg, 0.0
             notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")
         bev, valid = bev_of(image, K, pitch, roll, self.model_conf.camera_height_m, self.model_conf)
-        satellite, features, on_raster = self.satellite(area)
+        satellite, spectra, on_raster = self.satellite(area)
         model = self.model()
         with torch.no_grad():
-            templates, counts = model.templates(torch.from_numpy(bev).permute(2, 0, 1)[None],
-                                                torch.from_numpy(valid)[None])  # fmt: skip
-            logits = model.scores(torch.from_numpy(features)[None], templates, counts)[0].numpy()
+            bev_rgb = torch.from_numpy(bev).permute(2, 0, 1)[None].to(self.conf.device)
+            templates, counts = model.templates(bev_rgb, torch.from_numpy(valid)[None].to(self.conf.device))
+            logits = model.scores(spectra, templates, counts)[0].cpu().numpy()
         return self._hypotheses(query.stem, logits, on_raster, satellite, area, pitch, notes)
 
     def _hypotheses(self, stem: str, logits: np.ndarray, on_raster: np.ndarray, satellite: EnuImage,

@@ -38,12 +38,16 @@ class RetrievalModelConfig:
     bev_far_m: float = 33.0
     """... to this far."""
     headings: int = 16
-    """Headings each BEV is tried at (360 / this apart): the retriever's coarse heading."""
+    """Headings each BEV is tried at (360 / this apart, a multiple of 4): the retriever's coarse heading."""
     camera_height_m: float = 1.6
     """Height of the camera above the ground the BEV is projected with."""
     ground_mask: bool = True
     """Keep of the BEV only what looks like ground in the image (``crossview.bev.ground_mask``: facades and
     sky projected onto the ground plane match nothing overhead)."""
+
+    def __post_init__(self) -> None:
+        if self.headings < 4 or self.headings % 4:
+            raise SatsfmError(f"model.headings must be a positive multiple of 4, got {self.headings}")
 
     @property
     def feature_resolution_m(self) -> float:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -126,15 +127,15 @@ def template_radius(conf: RetrievalModelConfig) -> int:
     return int(math.ceil(math.hypot(conf.bev_half_width_m, conf.bev_far_m) / conf.feature_resolution_m))
 
 
-def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int]) -> torch.Tensor:
-    """Where each canvas pixel of each heading samples the BEV feature map: ``(headings, T, T, 2)`` in
-    ``grid_sample``'s normalised (x, y)."""
+def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int], headings: int) -> torch.Tensor:
+    """Where each canvas pixel of the first ``headings`` headings (``conf.headings`` steps round the circle)
+    samples the BEV feature map: ``(headings, T, T, 2)`` in ``grid_sample``'s normalised (x, y)."""
     radius, res = template_radius(conf), conf.feature_resolution_m
     h, w = bev_shape
     offsets = torch.arange(-radius, radius + 1, dtype=torch.float64) * res
     north, east = torch.meshgrid(-offsets, offsets, indexing="ij")  # canvas rows run south, columns east
     grids = []
-    for r in range(conf.headings):
+    for r in range(headings):
         heading = math.radians(r * 360.0 / conf.headings)
         right = east * math.cos(heading) - north * math.sin(heading)
         forward = east * math.sin(heading) + north * math.cos(heading)
@@ -144,24 +145,61 @@ def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int]) -> tor
     return torch.stack(grids).float()
 
 
-def correlate(satellite: torch.Tensor, templates: torch.Tensor) -> torch.Tensor:
-    """``scores[b, r, i, j] = sum_{c,u,v} templates[b, r, c, v, u] satellite[b, c, i + v - R, j + u - R]``
-    (zero outside the satellite) by FFT: satellite ``(B, D, H, W)``, templates ``(B, R', D, T, T)``,
-    ``T = 2 R + 1``; returns ``(B, R', H, W)``. The transforms are zero-padded to sizes of small primes
-    that hold a template's reach beyond the satellite, so nothing wraps round."""
-    _, _, height, width = satellite.shape
-    radius = templates.shape[-1] // 2
-    n_rows, n_cols = next_fast_len(height + radius + 1, real=True), next_fast_len(width + radius + 1, real=True)
-    spectrum = torch.fft.rfft2(satellite, s=(n_rows, n_cols))
+def fft_size(height: int, width: int, radius: int) -> int:
+    """One square transform size of small primes that holds either quarter turn of an ``height`` x ``width``
+    map and a template's reach of ``radius`` beyond it, so that nothing wraps round."""
+    return next_fast_len(max(height, width) + radius + 1, real=True)
+
+
+def _spectrum(maps: torch.Tensor, size: int) -> torch.Tensor:
+    """The real 2-D DFT of ``maps`` ``(..., h, w)`` zero-padded to ``size`` x ``size``, transposed:
+    ``(..., size // 2 + 1, size)`` (column frequency, row frequency), so that both passes run along
+    contiguous memory and the first only over the maps' own rows."""
+    return torch.fft.fft(torch.fft.rfft(maps, n=size, dim=-1).transpose(-1, -2), n=size, dim=-1)
+
+
+@dataclass(frozen=True)
+class SatelliteSpectra:
+    """The spectra (``_spectrum``) of satellite features ``(B, D, H, W)`` turned counterclockwise by 0, 1, 2
+    and 3 quarter turns (as ``torch.rot90``), ``turned`` ``(B, 4, D, size // 2 + 1, size)``, for templates
+    of ``radius``."""
+
+    turned: torch.Tensor
+    height: int
+    width: int
+    size: int
+    radius: int
+
+    @classmethod
+    def of(cls, satellite: torch.Tensor, radius: int) -> SatelliteSpectra:
+        height, width = satellite.shape[-2:]
+        size = fft_size(height, width, radius)
+        turned = torch.stack([_spectrum(torch.rot90(satellite, q, dims=(-2, -1)), size) for q in range(4)], 1)
+        return cls(turned, height, width, size, radius)
+
+
+def correlate(spectra: SatelliteSpectra, templates: torch.Tensor) -> torch.Tensor:
+    """``scores[b, q * R' + r, i, j] = sum_{c,u,v} turn(templates[b, r], q)[c, v, u] satellite[b, c, i + v - R,
+    j + u - R]`` (zero outside the satellite) by FFT, ``turn(t, q)`` the template turned clockwise by ``q``
+    quarter turns (the canvas of a heading ``q`` x 90 deg further): templates ``(B, R', D, T, T)``,
+    ``T = 2 R + 1``, the first quarter's headings; returns ``(B, 4 R', H, W)``, every heading. A turned
+    template is correlated exactly as the template itself with the satellite turned the other way, so the
+    four quarters share the templates' transforms."""
+    size, radius = spectra.size, spectra.radius
+    if templates.shape[-1] != 2 * radius + 1:
+        raise ValueError(f"templates of radius {templates.shape[-1] // 2} against spectra for radius {radius}")
     # the templates' centres moved to the origin: their spectra times exp(2 pi i k R / n) along each axis
-    k_rows = torch.arange(n_rows, dtype=torch.float64) * (2 * math.pi * radius / n_rows)
-    k_cols = torch.arange(n_cols // 2 + 1, dtype=torch.float64) * (2 * math.pi * radius / n_cols)
-    angle = (k_rows[:, None] + k_cols[None, :]).to(satellite.dtype).to(satellite.device)
-    shift = torch.polar(torch.ones_like(angle), angle)
-    # rfft2 in two passes, so that the first transforms only the template's own rows, not the zero padding
-    kernels = torch.fft.fft(torch.fft.rfft(templates, n=n_cols, dim=-1), n=n_rows, dim=-2) * shift
-    product = torch.einsum("bdhw,brdhw->brhw", spectrum, torch.conj(kernels))
-    return torch.fft.irfft2(product, s=(n_rows, n_cols))[..., :height, :width]
+    k = torch.arange(size, dtype=torch.float64) * (2 * math.pi * radius / size)
+    angle = (k[: size // 2 + 1, None] + k[None, :]).to(templates.dtype).to(templates.device)
+    kernels = torch.conj(_spectrum(templates, size) * torch.polar(torch.ones_like(angle), angle)).resolve_conj()
+    # summed over the channels one at a time: (B, quarter, R', ...), a third of einsum's time on a CPU
+    product = spectra.turned[:, :, 0, None] * kernels[:, None, :, 0]
+    for d in range(1, kernels.shape[2]):
+        product = product + spectra.turned[:, :, d, None] * kernels[:, None, :, d]
+    turned = torch.fft.irfft2(product.transpose(-1, -2), s=(size, size))
+    height, width = spectra.height, spectra.width
+    return torch.cat([torch.rot90(turned[:, q, :, : (width if q % 2 else height), : (height if q % 2 else width)],
+                                  -q, dims=(-2, -1)) for q in range(4)], 1)  # fmt: skip
 
 
 class Retriever(nn.Module):
@@ -173,19 +211,22 @@ class Retriever(nn.Module):
         self.conf = conf
         self.bev_encoder, self.satellite_encoder = Encoder(conf), Encoder(conf)
         self.log_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
-        self._grids: dict[tuple[int, int], torch.Tensor] = {}
+        self._grids: dict[tuple[int, int, int], torch.Tensor] = {}
 
-    def templates(self, bev: torch.Tensor, bev_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The BEV's features on each heading's canvas ``(B, headings, D, T, T)`` (zero off the ground) and
-        how many canvas pixels see ground ``(B, headings)``."""
+    def templates(self, bev: torch.Tensor, bev_valid: torch.Tensor,
+                  every_heading: bool = False) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        """The BEV's features on each canvas of the first quarter's headings (``correlate`` turns them to the
+        others), or with ``every_heading`` of all of them, ``(B, headings', D, T, T)`` (zero off the ground),
+        and how many canvas pixels see ground ``(B, headings')``."""
         features = self.bev_encoder(bev * bev_valid[:, None])
         batch, dim, h, w = features.shape
         mask = F.avg_pool2d(bev_valid[:, None].float(), 4) > 0.5
-        key = (h, w)
+        headings = self.conf.headings if every_heading else self.conf.headings // 4
+        key = (h, w, headings)
         if key not in self._grids:
-            self._grids[key] = template_grid(self.conf, key)
-        grid = self._grids[key].to(features.device)
-        headings, size = grid.shape[0], grid.shape[1]
+            self._grids[key] = template_grid(self.conf, (h, w), headings)
+        grid = self._grids[key].to(features.device, features.dtype)
+        size = grid.shape[1]
         grid = grid.repeat(batch, 1, 1, 1)
         both = torch.cat([features, mask.float()], 1).repeat_interleave(headings, 0)
         turned = F.grid_sample(both, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
@@ -193,9 +234,14 @@ class Retriever(nn.Module):
         on_ground = (turned[:, :, dim:] > 0.5).float()
         return turned[:, :, :dim] * on_ground, on_ground.sum(dim=(2, 3, 4))
 
-    def scores(self, satellite_features: torch.Tensor, templates: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        """Logits: the mean cosine similarity of the ground pixels at each placement, times the temperature."""
-        cosine = correlate(satellite_features, templates) / counts.clamp(min=1.0)[..., None, None]
+    def scores(self, satellite: torch.Tensor | SatelliteSpectra, templates: torch.Tensor,
+               counts: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        """Logits ``(B, headings, H, W)`` of the first quarter's ``templates`` and ``counts``
+        (``templates``) against satellite features ``(B, D, H, W)`` or their spectra (once per satellite):
+        the mean cosine similarity of the ground pixels at each placement, times the temperature."""
+        if not isinstance(satellite, SatelliteSpectra):
+            satellite = SatelliteSpectra.of(satellite, template_radius(self.conf))
+        cosine = correlate(satellite, templates) / counts.repeat(1, 4).clamp(min=1.0)[..., None, None]
         return cosine * self.log_temperature.exp()
 
     def forward(self, bev: torch.Tensor, bev_valid: torch.Tensor, satellite: torch.Tensor) -> torch.Tensor:
