@@ -5,7 +5,7 @@ image on one core, and the process's peak memory). Writes the table to ``--resul
 
 Run by hand (not a test), on a machine otherwise idle:
 
-    python benchmarks/train_bench.py [--out DIR] [--campus 100-105] [--degraded 106-109]
+    python benchmarks/train_bench.py [--out DIR] [--campus 100-107] [--degraded 108-115]
                                      [--results benchmarks/results/train.md]
 
 The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``.
@@ -80,8 +80,8 @@ def _commit() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("train-bench"))
-    parser.add_argument("--campus", default="100-105", help="campus seeds (tuning seeds only)")
-    parser.add_argument("--degraded", default="106-109", help="degraded --step 4 seeds")
+    parser.add_argument("--campus", default="100-107", help="campus seeds (tuning seeds only)")
+    parser.add_argument("--degraded", default="108-115", help="degraded --step 4 seeds")
     parser.add_argument("--results", type=Path)
     parser.add_argument(
         "--inference-only",

@@ -65,7 +65,7 @@ class TrainConfig:
     GPU): sets the fields below unless they are given."""
     device: str = "cpu"
     """``cpu`` or ``cuda``."""
-    epochs: int = 20
+    epochs: int = 30
     """Passes over the training images."""
     batch_size: int = 16
     """Samples per step."""
