@@ -192,7 +192,8 @@ def correlate(spectra: SatelliteSpectra, templates: torch.Tensor) -> torch.Tenso
     k = torch.arange(size, dtype=torch.float64) * (2 * math.pi * radius / size)
     angle = (k[: size // 2 + 1, None] + k[None, :]).to(templates.dtype).to(templates.device)
     kernels = torch.conj(_spectrum(templates, size) * torch.polar(torch.ones_like(angle), angle)).resolve_conj()
-    # summed over the channels one at a time: (B, quarter, R', ...), a third of einsum's time on a CPU
+    # (B, quarter, R', ...) summed over the channels one at a time, faster on a CPU than einsum's complex
+    # contraction (docs/experiments.md)
     product = spectra.turned[:, :, 0, None] * kernels[:, None, :, 0]
     for d in range(1, kernels.shape[2]):
         product = product + spectra.turned[:, :, d, None] * kernels[:, None, :, d]
