@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pycolmap
+from heldout import blind_copy
 
 from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.enu import LocalEnu
@@ -39,10 +39,10 @@ from satsfm.synthetic.generate import synthesize_site
 
 
 def plain_colmap(site: Path, work: Path, threads: int) -> dict:
-    """Extraction, exhaustive matching and incremental mapping of ``site/ground``: seconds per step, the
+    """Extraction, exhaustive matching and incremental mapping of the site's images: seconds per step, the
     images in the largest model, and once it is fitted to the truth, the P90 of its images' horizontal
     errors (m) and the share of all images within 5 m."""
-    images = next(d for d in (site / "ground", site / "images") if d.is_dir())
+    images = load_site(site).image_dir
     database = work / "database.db"
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = threads
@@ -85,10 +85,7 @@ def plain_colmap(site: Path, work: Path, threads: int) -> dict:
 
 def satsfm_run(truth: Path, work: Path, threads: int) -> dict:
     """``satsfm run`` on the blind copy in a process of its own: its stage timings, peak memory and scores."""
-    blind = work / "blind" / truth.name
-    blind.mkdir(parents=True)
-    for folder in ("ground", "maxar"):
-        shutil.copytree(truth / folder, blind / folder)
+    blind = blind_copy(truth, work / "blind" / truth.name)
     out = work / "run"
     code = (f"import json, resource; from satsfm.run import run; from satsfm.config import RunConfig; "
             f"from satsfm.settings import from_mapping; "

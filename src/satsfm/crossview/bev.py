@@ -9,12 +9,19 @@ so a BEV image looks like the ortho rotated to put the camera's heading up.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll
 from satsfm.io.wriva import WrivaIntrinsics
+
+
+def read_bgr(path: str | Path) -> np.ndarray | None:
+    """A ground image as stored, uint8 BGR ``(H, W, 3)``, its EXIF orientation ignored (as SfM and the
+    image's intrinsics see it); None when it cannot be read."""
+    return cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
 
 
 def undistorted(image: np.ndarray, intrinsics: WrivaIntrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,6 @@ when its JSON is there. A folder written under other settings is emptied first.
 
 from __future__ import annotations
 
-import os
 import shutil
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 
 from satsfm.crossview.hypotheses import ImageHypotheses
 from satsfm.errors import SatsfmError
+from satsfm.io.atomic import write_whole
 from satsfm.io.jsonfile import read_json_object, write_json
 
 if TYPE_CHECKING:
@@ -82,9 +82,14 @@ class ImageStore:
         if self.folder is not None:
             path = self.folder / f"{result.stem}.json"
             if extras:
-                partial = self.folder / f".{result.stem}.partial.npz"
-                np.savez(partial, **dict(extras))  # type: ignore[arg-type]
-                os.replace(partial, path.with_suffix(".npz"))
+                arrays = dict(extras)
+                write_whole(path.with_suffix(".npz"), lambda partial: _save_npz(partial, arrays))
             write_json(path, result.to_dict())
         self.done += 1
         self.progress(result.stem)
+
+
+def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as an ``.npz`` at exactly ``path`` (``np.savez`` given a name would add the suffix)."""
+    with path.open("wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from satsfm.errors import SatsfmError
+from satsfm.io.atomic import write_whole
 
 
 def read_text(path: str | Path, what: str = "file") -> str:
@@ -40,12 +40,8 @@ def read_json_object(path: str | Path) -> dict[str, Any]:
 def write_json(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented JSON (floats at full precision), creating parent folders; atomically (a
     reader, or a run killed meanwhile, sees the old file or the whole new one)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(partial, path)
-    return path
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    return write_whole(path, lambda partial: partial.write_text(text, encoding="utf-8"))
 
 
 def json_number(value: Any, where: str) -> float | None:

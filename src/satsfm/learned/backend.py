@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from satsfm.crossview.backends import Query, SearchArea, localize_each
-from satsfm.crossview.bev import undistorted
+from satsfm.crossview.bev import read_bgr, undistorted
 from satsfm.crossview.classical.matcher import unreadable
 from satsfm.crossview.classical.view import pinhole, vertical
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
@@ -117,7 +117,7 @@ class LearnedBackend:
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         import torch
 
-        image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+        image = read_bgr(query.image_path)
         if image is None:
             return unreadable(query.stem, area)
         notes = ["retrieval only (no fine matcher yet)"]

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from satsfm.crossview.bev import undistorted
+from satsfm.crossview.bev import read_bgr, undistorted
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import search_area
 from satsfm.errors import SatsfmError
@@ -25,7 +24,7 @@ from satsfm.synthetic.config import HELDOUT_SEEDS
 def undistorted_bgr(path, intrinsics: WrivaIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     """An image as read (uint8 BGR ``(H, W, 3)``), undistorted, and its pinhole K; a one-line error when it
     cannot be read."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    image = read_bgr(path)
     if image is None:
         raise SatsfmError(f"cannot read image {path}")
     return undistorted(image, intrinsics)

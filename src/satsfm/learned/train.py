@@ -16,9 +16,8 @@ import functools
 import json
 import logging
 import math
-import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from satsfm.errors import SatsfmError
+from satsfm.io.atomic import write_whole
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.learned.config import TrainConfig
 from satsfm.learned.model import Retriever, best_placement, nll_loss
@@ -155,10 +155,10 @@ def train_retrieval(site_dirs: Sequence[str | Path], out: str | Path, conf: Trai
         row = {"epoch": epoch + 1, "steps": (epoch + 1) * steps_per_epoch, "train_loss": float(np.mean(losses)),
                "val_loss": val_loss, "val_within_5m": val_within, "lr": schedule.get_last_lr()[0],
                "seconds": time.perf_counter() - started}  # fmt: skip
-        _replace(out / WEIGHTS, lambda path: save_file(model.state_dict(), path))
+        write_whole(out / WEIGHTS, lambda path: save_file(model.state_dict(), path))
         state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
                  "epoch": epoch}  # fmt: skip
-        _replace(checkpoint, functools.partial(_save, state))
+        write_whole(checkpoint, functools.partial(torch.save, state))
         _append_metrics(out / "metrics.csv", row)
         log.info("train: epoch %d/%d: loss %.3f, validation loss %.3f, within 5 m and 22.5 deg %.0f%%, %.0f s",
                  epoch + 1, conf.epochs, row["train_loss"], val_loss, 100 * val_within, row["seconds"])  # fmt: skip
@@ -179,17 +179,6 @@ def evaluate(model: Retriever, samples: Sequence[Sample], conf: TrainConfig) -> 
         hits.extend(within(logits, batch, conf.model.feature_resolution_m))
     model.train()
     return float(np.sum(losses) / max(len(samples), 1)), float(np.mean(hits)) if hits else 0.0
-
-
-def _save(state: dict, path: Path) -> None:
-    torch.save(state, path)
-
-
-def _replace(path: Path, write: Callable[[Path], None]) -> None:
-    """Write a file whole or not at all: to a temporary name, then renamed over ``path``."""
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def _append_metrics(path: Path, row: dict) -> None:

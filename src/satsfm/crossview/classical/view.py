@@ -16,6 +16,7 @@ from satsfm.crossview.bev import (
     ground_mask,
     ground_texture,
     ground_to_bev,
+    read_bgr,
     undistorted,
     with_ground_rows,
 )
@@ -104,7 +105,7 @@ class Prepared:
 def prepare(query: Query, conf: ClassicalConfig, seed: int) -> Prepared | None:
     """The image as the matcher sees it, undistorted, with each camera to try: its own, or one per
     ``fov_search_hfov_deg`` when it is unknown; None when the image cannot be read."""
-    image = cv2.imread(str(query.image_path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    image = read_bgr(query.image_path)
     if image is None:
         return None
     notes = []
