@@ -7,8 +7,14 @@ the commit it measured.
 Run by hand (not a test), on held-out seeds (``satsfm.synthetic.config.HELDOUT_SEEDS``, which nothing
 else may use) or, for tuning, on others:
 
-    python benchmarks/heldout.py [--seed 9001] [--backend classical] [--exif-strip 0.3] [--only campus]
-                                 [--keep DIR] [--results benchmarks/results/heldout.md [--append]]
+    python benchmarks/heldout.py [--seed 9001] [--backend classical ...] [--exif-strip 0.3] [--gps 0.5]
+                                 [--only campus] [--keep DIR] [--results benchmarks/results/heldout.md [--append]]
+
+Several backends run on the same sites, one row each; ``--gps F`` writes a phone GPS fix into the EXIF
+of a fraction F of the images (the generator's ``gps_*`` knobs: 8 m per axis, 20% outliers 50-500 m
+away), for the ``gps`` backends:
+
+    python benchmarks/heldout.py --only campus --gps 0.5 --backend classical gps classical+gps
 
 With ``--retrieval RUN`` it measures the cross-view stage alone instead (no SfM: EXIF cameras, vanishing
 points), the learned retriever trained in ``RUN`` beside the classical matcher on the same blind sites:
@@ -39,7 +45,8 @@ from satsfm.synthetic.generate import synthesize_site
 
 SCENARIOS = [("campus", 0), ("two-zones", 0), *(("degraded", step) for step in range(5)), ("sparse", 0)]
 COLUMNS = {
-    "scenario": "scenario", "images": "images", "sfm_registered": "SfM registered", "submodels": "submodels",
+    "scenario": "scenario", "backend": "backend", "images": "images", "sfm_registered": "SfM registered",
+    "submodels": "submodels",
     "top1_within_5m": "top-1 within 5 m", "final_within_5m": "final within 5 m", "p90_m": "P90 m",
     "baseline_p90_m": "baseline P90 m", "faildet_median_m": "+Fail.Det. median m",
     "faildet_median_deg": "+Fail.Det. median deg", "faildet_images": "+Fail.Det. images",
@@ -60,23 +67,26 @@ def blind_copy(site: Path, out: Path) -> Path:
     return out
 
 
-def scenario_sites(scenario: str, step: int, seed: int, work: Path, exif_strip: float) -> tuple[str, Path, Path]:
+def scenario_sites(scenario: str, step: int, seed: int, work: Path, exif_strip: float,
+                   gps: float = 0.0) -> tuple[str, Path, Path]:  # fmt: skip
     """A scenario's name, its synthesized site (the truth) and that site's blind copy, under ``work/<name>/``."""
     name = scenario if scenario != "degraded" else f"degraded-{step}"
-    conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip)
+    conf = SynthConfig(scenario=scenario, degraded_step=step, seed=seed, exif_strip_fraction=exif_strip,
+                       gps_fraction=gps)  # fmt: skip
     truth = synthesize_site(conf, work / name / "truth" / name, heldout=seed in HELDOUT_SEEDS)
     return name, truth, blind_copy(truth, work / name / "blind" / name)
 
 
-def run_scenario(scenario: str, step: int, seed: int, work: Path, backend: str, exif_strip: float) -> dict:
-    name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
-    out = work / name / "run"
+def run_scenario(name: str, truth: Path, blind: Path, work: Path, backend: str) -> dict:
+    """``satsfm run`` of one backend on a blind site, scored against its truth."""
+    out = work / name / f"run-{backend}"
     t0 = time.perf_counter()
     run(blind, out, RunConfig(crossview=CrossviewConfig(backend=backend)))
     wall_s = time.perf_counter() - t0
     ev = evaluate(out, truth)
     return {
-        "scenario": name, "images": ev["images"]["input"], "sfm_registered": ev["images"]["sfm_registered"],
+        "scenario": name, "backend": backend, "images": ev["images"]["input"],
+        "sfm_registered": ev["images"]["sfm_registered"],
         "submodels": ev["submodels"]["sfm"], "top1_within_5m": ev["fraction_within_5m_ours"],
         "final_within_5m": ev["fraction_within_5m"], "p90_m": ev["p90_error_m"],
         "baseline_p90_m": ev["baseline"]["p90_error_m"], "faildet_median_m": ev["median_error_m"]["faildet"],
@@ -118,8 +128,9 @@ def main() -> None:
     parser.add_argument(
         "--seed", type=int, default=HELDOUT_SEEDS[0], help="the sites' seed (default the first held-out)"
     )
-    parser.add_argument("--backend", default="classical")
+    parser.add_argument("--backend", nargs="+", default=["classical"], help="one row per backend, same sites")
     parser.add_argument("--exif-strip", type=float, default=0.0, help="fraction of images without EXIF")
+    parser.add_argument("--gps", type=float, default=0.0, help="fraction of images with a phone GPS fix in EXIF")
     parser.add_argument("--only", nargs="*", help="scenario names to run (e.g. campus degraded-4)")
     parser.add_argument("--keep", type=Path, help="keep the sites and runs in this folder")
     parser.add_argument("--results", type=Path, help="write the table here (markdown)")
@@ -137,15 +148,17 @@ def main() -> None:
             if args.only and name not in args.only:
                 continue
             if args.retrieval:
-                rows += retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip)
+                new_rows = retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip)
             else:
-                rows.append(run_scenario(scenario, step, args.seed, work, args.backend, args.exif_strip))
-            print(json.dumps(rows[-1]), flush=True)
+                sites = scenario_sites(scenario, step, args.seed, work, args.exif_strip, args.gps)
+                new_rows = [run_scenario(*sites, work, backend) for backend in args.backend]
+            rows += new_rows
+            print("\n".join(json.dumps(r) for r in new_rows), flush=True)
     kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
     what = f"Cross-view retrieval (learned: {args.retrieval})" if args.retrieval else "Scenario suite"
-    backend = "" if args.retrieval else f", backend {args.backend}"
-    header = (f"{what}, {kind} seed {args.seed}{backend}, truth-free (reference/ and site.json "
-              f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images; commit {commit}"
+    gps = f", a GPS fix in the EXIF of {100 * args.gps:.0f}% of the images" if args.gps else ""
+    header = (f"{what}, {kind} seed {args.seed}, truth-free (reference/ and site.json "
+              f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images{gps}; commit {commit}"
               f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
     text = header + "\n\n" + table(rows, RETRIEVAL_COLUMNS if args.retrieval else COLUMNS) + "\n"
     print(text)

@@ -177,7 +177,8 @@ def _cmd_crossview(args: argparse.Namespace, conf: Any) -> int:
     hyps = run(args.site_dir, args.out, conf, submodels=submodels, calibration=args.calibration)
     label = " (SIMULATED from reference/)" if hyps.simulation else ""
     registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)
-    print(f"{len(hyps.images)} images localized by {conf.backend}{label}, top-{conf.top_k} hypotheses each "
+    each = f"top-{conf.top_k} hypotheses each" if conf.satellite_backend else "one per image with a GPS fix"
+    print(f"{len(hyps.images)} images localized by {conf.backend}{label}, {each} "
           f"({len(registered)} registered in {Path(args.out) / 'sfm'}: cameras, pitch, roll and ground from there); "
           f"results in {Path(args.out) / 'crossview'}")  # fmt: skip
     return 0

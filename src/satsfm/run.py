@@ -6,9 +6,10 @@ doppelganger edges (``satsfm.sfm.doppelganger``) and it maps again into ``OUT/sf
 matches; the cross-view stage runs again on those submodels into ``OUT/crossview/`` (copied from the
 first when pruning changed none of its inputs); then consensus and alignment and, when the site has
 reference metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and
-plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none") a single pass runs
-straight into ``OUT/``; with ``priors_for_sfm`` the cross-view stage runs first, without SfM, and its
-hypotheses are SfM's priors for pairs and pruning.
+plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none", or the ``gps`` backend
+alone: its fixes have no heading to prune by) a single pass runs straight into ``OUT/``; with
+``priors_for_sfm`` the cross-view stage runs first, without SfM, and its hypotheses are SfM's priors for
+pairs and pruning.
 The resolved settings go to ``OUT/config.toml`` (what ``--config`` reads); each stage skips what it
 already finished; the last step writes ``OUT/report.html``. ``demo`` does all of it on a synthetic ``campus`` site.
 """
@@ -36,8 +37,9 @@ log = logging.getLogger(__name__)
 
 
 def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
+    """Each image's top-1 as SfM's pose prior, where it has a heading."""
     return {stem: PosePrior(im.top.east_m, im.top.north_m, im.top.heading_deg)
-            for stem, im in hyps.images.items() if im.top is not None}  # fmt: skip
+            for stem, im in hyps.images.items() if im.top is not None and im.top.heading_deg is not None}  # fmt: skip
 
 
 def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
@@ -45,7 +47,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
     where the cross-view stage's images run (``satsfm.executor``; this process by default)."""
     conf = conf or RunConfig()
-    site = load_site(site_dir, require_rasters=True)
+    site = load_site(site_dir, require_rasters=conf.crossview.validated().satellite_backend is not None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.toml").write_text(f"# satsfm run {site.root.resolve()}\n" + to_toml(conf))
@@ -57,7 +59,9 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
         with timed(timings, "sfm"):
             sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), calibration=conf.calibration)
     else:
-        two_passes = conf.resolve_doppelgangers and conf.sfm.doppelganger != "none"
+        # the second pass prunes by the first's headings: none without a cross-view backend
+        two_passes = conf.resolve_doppelgangers and conf.sfm.doppelganger != "none" \
+            and conf.crossview.satellite_backend is not None  # fmt: skip
         first, prefix = (out_dir / "first", "first_") if two_passes else (out_dir, "")
         with timed(timings, prefix + "sfm"):
             sfm = sfm_run(site.root, first, conf.sfm, calibration=conf.calibration)

@@ -209,3 +209,54 @@ def test_a_right_angle_rotation_that_outvotes_the_truth_is_not_taken():
         print(f"{candidates} rotation candidate(s): median {errors[candidates][0]:.1f} m, {result.reason}")
     assert errors[3][0] < 2.0 and errors[3][1]
     assert errors[1][0] > 10.0 or not errors[1][1]
+
+
+def _positions(q, rng, *, sigma_m, p_true, stated_sigma_m):
+    """One position-only hypothesis per image (a phone's fix): truth + noise of ``sigma_m`` per axis with
+    p_true, else 50-500 m away in a uniform direction."""
+    n = len(q)
+    en = TRUTH.apply(q) + rng.normal(0, sigma_m, (n, 2))
+    wrong = rng.uniform(size=n) >= p_true
+    away = rng.uniform(50, 500, n) * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
+    en[wrong] += np.stack([away.real, away.imag], -1)[wrong]
+    return Hypotheses(en[:, None, :], np.full((n, 1), np.nan), np.full((n, 1), stated_sigma_m)), wrong
+
+
+@pytest.mark.parametrize("straight", [False, True])
+def test_position_only_hypotheses_recover_the_similarity_through_40_percent_outliers(straight):
+    rng = np.random.default_rng(7)
+    q, alpha = _walk(60, rng, straight=straight)
+    hyps, wrong = _positions(q, rng, sigma_m=5.0, p_true=0.6, stated_sigma_m=5.0)
+    result = consensus(q, alpha, hyps)
+    est = result.similarity
+    pos = np.linalg.norm(est.apply(q) - TRUTH.apply(q), axis=1)
+    yaw_err = abs(float(wrap_deg(est.yaw_deg - TRUTH.yaw_deg)))
+    print(f"straight={straight}: {wrong.sum()} of 60 wrong; median {np.median(pos):.2f} m, max {pos.max():.2f} m, "
+          f"yaw {yaw_err:.2f} deg, scale {est.scale / TRUTH.scale:.4f}, inliers {result.inliers.sum()}, "
+          f"confidence {result.confidence:.2f}")  # fmt: skip
+    assert result.reliable
+    assert 0.3 <= wrong.mean() <= 0.5
+    assert np.median(pos) < 2.0 and pos.max() < 5.0 and yaw_err < 3.0
+    assert abs(est.scale / TRUTH.scale - 1) < 0.03
+    assert not result.inliers[wrong].any() and result.inliers[~wrong].mean() > 0.95
+
+
+def test_position_only_hypotheses_pool_with_headed_ones():
+    """More than half the images have their top-1 cross-view hypothesis on the look-alike place (turned
+    180 deg): the headed votes alone put the walk there; fixes of 8 m (20% of them wrong) settle it."""
+    rng = np.random.default_rng(3)
+    q, alpha = _walk(60, rng)
+    headed, true_p, _ = _hypotheses(q, alpha, rng, k=3, p_true=0.45, p_doppel=0.55, recall=0.0)
+    alone = consensus(q, alpha, headed)
+    assert np.median(np.linalg.norm(alone.similarity.apply(q) - true_p, axis=1)) > 100.0
+    fixes, _ = _positions(q, rng, sigma_m=8.0, p_true=0.8, stated_sigma_m=8.0)
+    pooled = Hypotheses(
+        np.concatenate([headed.east_north_m, fixes.east_north_m], axis=1),
+        np.concatenate([headed.heading_deg, fixes.heading_deg], axis=1),
+        np.concatenate([np.zeros((60, 3)), fixes.sigma_m], axis=1),
+        np.concatenate([np.broadcast_to(np.arange(3), (60, 3)), np.zeros((60, 1), int)], axis=1),
+    )
+    result = consensus(q, alpha, pooled)
+    pos = np.linalg.norm(result.similarity.apply(q) - true_p, axis=1)
+    print(f"pooled: median {np.median(pos):.2f} m, max {pos.max():.2f} m, confidence {result.confidence:.2f}")
+    assert result.reliable and np.median(pos) < 1.5 and pos.max() < 3.0

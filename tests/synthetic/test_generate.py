@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from satsfm.errors import SatsfmError
@@ -70,6 +71,37 @@ def test_exif_can_be_stripped_from_a_fraction_of_the_images(tmp_path):
             assert bool(jpeg.getexif()) == im["exif"]
 
 
+def test_a_fraction_of_the_images_carry_a_phone_gps_fix_as_recorded(tmp_path):
+    from PIL import Image
+
+    from satsfm.geo.enu import LocalEnu
+    from satsfm.gps.exif import read_gps
+
+    conf = SynthConfig(n_images=30, half_extent_m=60.0, cameras=1, width=64, height=48, gps_fraction=0.5,
+                       gps_sigma_m=8.0, gps_outlier_rate=0.2)  # fmt: skip
+    site = synthesize_site(conf, tmp_path / "site")
+    record, _ = load_site_record(site)
+    with_fix = 0
+    for stem, im in record["images"].items():
+        ref = json.loads((site / "reference" / f"{stem}.json").read_text())["extrinsics"]
+        with Image.open(site / "ground" / f"{stem}.jpg") as jpeg:
+            fix, _ = read_gps(jpeg)
+        assert (fix is None) == (im["gps_offset_grid_m"] is None)
+        if fix is None:
+            continue
+        with_fix += 1
+        east, north, _ = LocalEnu(ref["lat"], ref["lon"]).enu_from_lla(fix.lat_deg, fix.lon_deg, 0.0)
+        # the grid is turned from true north by the meridian convergence (about 1.5 deg here)
+        assert np.hypot(east, north) == pytest.approx(np.hypot(*im["gps_offset_grid_m"]), abs=0.05)
+        assert fix.dop == 8.0 and (np.hypot(east, north) >= 50.0) == im["gps_outlier"]
+    assert 9 <= with_fix <= 21
+    plain = synthesize_site(SynthConfig(n_images=4, half_extent_m=60.0, cameras=1, width=64, height=48),
+                            tmp_path / "plain")  # fmt: skip
+    for path in (plain / "ground").glob("*.jpg"):
+        with Image.open(path) as jpeg:
+            assert read_gps(jpeg)[0] is None
+
+
 def test_held_out_seeds_are_refused_but_for_the_held_out_benchmark(tmp_path):
     from satsfm.synthetic.config import HELDOUT_SEEDS
 
@@ -136,6 +168,8 @@ def test_degraded_steps_are_nested(tmp_path):
         ({"gsd_m": -1.0}, "ortho GSD"),
         ({"cameras": 0}, "cameras must be 1..8"),
         ({"exif_strip_fraction": 1.5}, "EXIF strip fraction"),
+        ({"gps_fraction": -0.1}, "GPS fraction"),
+        ({"gps_sigma_m": 0.0}, "GPS sigma"),
         ({"camera_height_m": 0.2}, "camera heights"),
         ({"scenario": "two-zones", "half_extent_m": 60.0}, "needs a half extent of at least 134 m"),
     ],

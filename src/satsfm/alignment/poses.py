@@ -8,6 +8,7 @@ photos, as the cross-view matcher's.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import pycolmap
 from satsfm.alignment.merge import PlacedPart
 from satsfm.alignment.split import AlignedPart
 from satsfm.consensus.kde import Hypotheses
-from satsfm.crossview.hypotheses import HypothesisSet
+from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.sfm.submodel import Submodel
 
 CAMERA_HEIGHT_M = 1.6
@@ -37,16 +38,26 @@ class ImagePose:
 
 
 def hypothesis_arrays(hyps: HypothesisSet, stems: list[str]) -> Hypotheses:
-    """The hypotheses of ``stems`` as arrays for the consensus (NaN where an image has fewer)."""
+    """The hypotheses of ``stems`` as arrays for the consensus (NaN where an image has fewer), each
+    ranked among its own source's; a ``fallback`` hypothesis (a backend's stand-in for an image it could
+    not localise) casts no vote."""
     k = max((len(hyps.images[s].hypotheses) for s in stems if s in hyps.images), default=1)
     en = np.full((len(stems), k, 2), np.nan)
     hd = np.full((len(stems), k), np.nan)
+    sigma = np.zeros((len(stems), k))
+    rank = np.zeros((len(stems), k), int)
     for i, stem in enumerate(stems):
         im = hyps.images.get(stem)
+        seen: Counter[str] = Counter()
         for j, h in enumerate(im.hypotheses if im else ()):
+            rank[i, j] = seen[h.backend]
+            seen[h.backend] += 1
+            if h.backend == FALLBACK_BACKEND:
+                continue
             en[i, j] = (h.east_m, h.north_m)
-            hd[i, j] = h.heading_deg
-    return Hypotheses(en, hd)
+            hd[i, j] = np.nan if h.heading_deg is None else h.heading_deg
+            sigma[i, j] = h.sigma_m
+    return Hypotheses(en, hd, sigma, rank)
 
 
 def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -83,8 +94,10 @@ def poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
 
 
 def fallback_pose(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
-    """An image's top-1 cross-view hypothesis as its pose, at half its confidence, with why."""
+    """An image's top-1 hypothesis as its pose, at half its confidence, with why (and, for a position-only
+    one, that its heading is unknown)."""
     im = hyps.images[stem]
     top = im.hypotheses[0]  # every image has one, a fallback at least
+    unknown = ", heading unknown" if top.heading_deg is None else ""
     return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, im.top_cam_from_enu(), 0.5 * im.confidence,
-                     f"crossview-fallback: {reason}", None, None)  # fmt: skip
+                     f"crossview-fallback: {reason}{unknown}", None, None)  # fmt: skip

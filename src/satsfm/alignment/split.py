@@ -1,13 +1,15 @@
 """Alignment of a levelled submodel to ENU with recursive splitting (PIPELINE section 6).
 
 The 4-DoF similarity comes from the KDE consensus (``satsfm.consensus.kde``). An image is an outlier
-when none of its hypotheses lies within ``outlier_threshold_m`` (15 m) of where the similarity puts it
-with a heading that agrees. When at least ``min_outliers_to_split`` (3) images are outliers, the submodel
-may hold two sub-scenes wrongly glued together (doppelgangers): its outliers become a new part, keeping
-their SfM poses, aligned recursively. A part whose own consensus is reliable, at its parent's scale
-(a piece of the same reconstruction), gets its own similarity; otherwise its images stay with their
-parent's similarity, flagged as outliers, unless the submodel's levelled geometry is not to be carried
-(``carry_outliers`` off: its up is not trusted, a bent model), when they get none. A glued submodel
+when none of its hypotheses lies within ``outlier_threshold_m`` (15 m; a hypothesis with a stated
+uncertainty ``u``: ``max(15 m, sigma_reach * u)``) of where the similarity puts it with a heading that
+agrees (a position-only one agrees with any). When at least ``min_outliers_to_split`` (3) images are
+outliers, the submodel may hold two sub-scenes wrongly glued together (doppelgangers): its outliers
+become a new part, keeping their SfM poses, aligned recursively. A part whose own consensus is
+reliable, at its parent's scale (a piece of the same reconstruction), gets its own similarity;
+otherwise its images stay with their parent's similarity, flagged as outliers, unless the submodel's
+levelled geometry is not to be carried (``carry_outliers`` off: its up is not trusted, a bent model),
+when they get none. A glued submodel
 halves the consensus support, so one that is weak overall but coherent on enough images
 (``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. Every
 split is recorded.
@@ -81,23 +83,22 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
         # Weak over the whole submodel but coherent on part of it (two sub-scenes glued together halve
         # the support): the consensus of that part alone decides, and the rest is split off below.
         inliers = np.nonzero(result.inliers)[0]
-        part_hyps = Hypotheses(hyps.east_north_m[inliers], hyps.heading_deg[inliers])
-        result = consensus(q[inliers], yaw_deg[inliers], part_hyps, conf.consensus)
+        result = consensus(q[inliers], yaw_deg[inliers], hyps.rows(inliers), conf.consensus)
     if not result.reliable:
         return [AlignedPart(path, images, result.similarity, result.confidence, result.reason,
                             np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
     assert sim is not None  # a reliable consensus has one
-    # per image, the distance to its nearest hypothesis with a heading that agrees
-    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg).min(axis=1)
-    outlier = residual > conf.outlier_threshold_m
+    # per image, its nearest hypothesis with a heading that agrees, relative to the threshold's reach
+    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
+    outlier = (residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus)).min(axis=1) > 1.0
     if outlier.sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
         return [AlignedPart(path, images, sim, result.confidence, "ok", outlier)]
     keep = np.nonzero(~outlier)[0]
     split = np.nonzero(outlier)[0]
     parts = [AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))]
-    sub_hyps = Hypotheses(hyps.east_north_m[split], hyps.heading_deg[split])
-    for part in align_with_splits(q[split], yaw_deg[split], sub_hyps, conf, f"{path}.1", depth + 1, carry_outliers):
+    for part in align_with_splits(q[split], yaw_deg[split], hyps.rows(split), conf, f"{path}.1", depth + 1,
+                                  carry_outliers):  # fmt: skip
         members = split[part.images]
         reason = part.reason
         if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):

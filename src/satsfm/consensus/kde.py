@@ -22,6 +22,15 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
 
+Position-only hypotheses (a phone's GPS: no heading, NaN in ``heading_deg``) cast no rotation vote of
+their own: pairs of them across images vote ``phi = b(p_jl - p_ik) - b(q_j - q_i)`` (``b`` the bearing,
+clockwise from north), each pair weighted by how well its baseline fixes the direction, their total
+weight the number of images they come from; they agree with every rotation, and a scale vote of a pair
+with one of them counts only when the pair's direction agrees with the rotation too. A hypothesis with a
+stated 1-sigma uncertainty ``u`` (``sigma_m``; 0: none stated, a cross-view hypothesis) has a kernel of
+``r = sqrt(sigma^2 + u^2)`` in steps 3 and 5 (its weight in the KDE's density and the least-squares fit
+scaled by ``sigma^2 / r^2``) and is within reach of a threshold ``d`` at ``max(d, sigma_reach * u)``.
+
 numpy and scipy.ndimage; every random choice takes the config's seed; a result that cannot be estimated
 says why.
 """
@@ -67,16 +76,41 @@ class ConsensusConfig:
     """Rounds of the least-squares refinement with the inliers chosen anew."""
     rank_weight_decay: float = 0.8
     """Hypothesis k (0 = top-1) votes with weight ``decay ** k``."""
+    sigma_reach: float = 3.0
+    """A hypothesis with a stated uncertainty ``u`` is within reach of any threshold ``d`` at
+    ``max(d, sigma_reach * u)``."""
     seed: int = 0
-    """Seed of the scale votes' sample."""
+    """Seed of the scale votes' sample (and of the position-only pairs' rotation votes)."""
 
 
 @dataclass(frozen=True)
 class Hypotheses:
-    """Per image (rows) up to K hypotheses (columns); missing ones are NaN."""
+    """Per image (rows) up to K hypotheses (columns); missing ones are NaN in ``east_north_m``."""
 
     east_north_m: np.ndarray  # (N, K, 2)
-    heading_deg: np.ndarray  # (N, K)
+    heading_deg: np.ndarray  # (N, K), NaN for a position-only hypothesis
+    sigma_m: np.ndarray | None = None
+    """(N, K) stated 1-sigma horizontal uncertainty, metres; 0 (or None for all): none stated."""
+    rank: np.ndarray | None = None
+    """(N, K) rank of each hypothesis among those of its source (weight ``rank_weight_decay ** rank``);
+    None: the column index."""
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return np.zeros(self.heading_deg.shape) if self.sigma_m is None else np.asarray(self.sigma_m, float)
+
+    @property
+    def ranks(self) -> np.ndarray:
+        n, k = self.heading_deg.shape
+        return np.broadcast_to(np.arange(k), (n, k)) if self.rank is None else np.asarray(self.rank)
+
+    def rows(self, index: np.ndarray) -> Hypotheses:
+        """The hypotheses of the images ``index`` selects."""
+        return Hypotheses(self.east_north_m[index], self.heading_deg[index], self.sigma[index], self.ranks[index])
+
+    def reach_m(self, threshold_m: float, conf: ConsensusConfig) -> np.ndarray:
+        """(N, K) the distance within which each hypothesis is within reach of ``threshold_m``."""
+        return np.maximum(threshold_m, conf.sigma_reach * self.sigma)
 
 
 @dataclass(frozen=True)
@@ -97,10 +131,12 @@ class ConsensusResult:
 def hypothesis_residuals_m(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
                            max_turn_deg: float) -> np.ndarray:  # fmt: skip
     """``(N, K)``: how far hypothesis k of image i lies from where ``sim`` puts the image; inf where the
-    hypothesis is missing or its heading is more than ``max_turn_deg`` off the one ``sim`` gives."""
+    hypothesis is missing or its heading is more than ``max_turn_deg`` off the one ``sim`` gives (a
+    position-only hypothesis agrees with any heading)."""
     dist = np.linalg.norm(hyps.east_north_m - sim.apply(q)[:, None, :], axis=-1)
     turn = np.abs(wrap_deg(hyps.heading_deg - sim.heading_deg(yaw_deg)[:, None]))
-    return np.where(np.isfinite(dist) & (turn <= max_turn_deg), dist, np.inf)
+    agrees = np.isnan(hyps.heading_deg) | (turn <= max_turn_deg)
+    return np.where(np.isfinite(dist) & agrees, dist, np.inf)
 
 
 def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
@@ -150,27 +186,66 @@ def _linear_modes(values: np.ndarray, weights: np.ndarray, bandwidth: float, mos
     return [float(centres[k]) for k in _highest_peaks(density, most, circular=False)]
 
 
+def _bearing_deg(v: np.ndarray) -> np.ndarray:
+    """Bearings of 2-D vectors ``(..., 2)``, clockwise from +y (north), degrees."""
+    return np.degrees(np.arctan2(v[..., 0], v[..., 1]))
+
+
+def _pairs(rows: np.ndarray, most: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (a, b) of hypotheses (indices into ``rows``, their images) of different images, a seeded
+    sample of at most ``most``."""
+    a, b = np.triu_indices(len(rows), 1)
+    if len(a) > most:
+        pick = np.random.default_rng(seed).choice(len(a), most, replace=False)
+        a, b = a[pick], b[pick]
+    keep = rows[a] != rows[b]
+    return a[keep], b[keep]
+
+
 def _scale_votes(q: np.ndarray, p: np.ndarray, weights: np.ndarray, agree: np.ndarray, spread: float,
-                 conf: ConsensusConfig) -> list[float] | str:  # fmt: skip
-    """Step 2 for one rotation: the candidate scales, or why there are none."""
+                 conf: ConsensusConfig, phi_deg: float, positional: np.ndarray,
+                 sigma: np.ndarray) -> list[float] | str:  # fmt: skip
+    """Step 2 for one rotation ``phi_deg``: the candidate scales, or why there are none."""
     rows, cols = np.nonzero(agree)
     if len(rows) < 2 or spread <= 0:
         return "no two images agree on the rotation, or all camera centres coincide"
-    a, b = np.triu_indices(len(rows), 1)
-    if len(a) > conf.max_scale_pairs:
-        pick = np.random.default_rng(conf.seed).choice(len(a), conf.max_scale_pairs, replace=False)
-        a, b = a[pick], b[pick]
-    keep = rows[a] != rows[b]
-    a, b = a[keep], b[keep]
-    dq = np.linalg.norm(q[rows[a]] - q[rows[b]], axis=1)
-    dp = np.linalg.norm(p[rows[a], cols[a]] - p[rows[b], cols[b]], axis=1)
+    a, b = _pairs(rows, conf.max_scale_pairs, conf.seed)
+    dq_vec = q[rows[b]] - q[rows[a]]
+    dp_vec = p[rows[b], cols[b]] - p[rows[a], cols[a]]
+    dq, dp = np.linalg.norm(dq_vec, axis=1), np.linalg.norm(dp_vec, axis=1)
     ok = (dq > 0.05 * spread) & (dp > 0)
+    mixed = positional[rows[a], cols[a]] | positional[rows[b], cols[b]]
+    if mixed.any():  # a pair with a position-only hypothesis: its direction must agree with the rotation
+        slack = 3 * conf.rotation_bandwidth_deg + np.degrees(np.arctan2(
+            conf.sigma_reach * np.hypot(sigma[rows[a], cols[a]], sigma[rows[b], cols[b]]), dp))  # fmt: skip
+        turn = np.abs(wrap_deg(_bearing_deg(dp_vec) - _bearing_deg(dq_vec) - phi_deg))
+        ok &= ~mixed | (turn <= slack)
     if ok.sum() < 1:
         return "no image pair fixes the scale (centres coincide or hypotheses are identical)"
     log_s = np.log(dp[ok] / dq[ok])
     # long baselines fix the scale best: a pair's vote counts with its squared baseline
     pair_w = (weights[rows[a], cols[a]] * weights[rows[b], cols[b]])[ok] * (dq[ok] / spread) ** 2
     return [float(np.exp(v)) for v in _linear_modes(log_s, pair_w, conf.log_scale_bandwidth, conf.scale_candidates)]
+
+
+def _pair_rotation_votes(q: np.ndarray, p: np.ndarray, positional: np.ndarray, rank_w: np.ndarray,
+                         kernel_m: np.ndarray, spread: float,
+                         conf: ConsensusConfig) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The rotation votes of pairs of position-only hypotheses (module docstring): (votes deg, weights)."""
+    rows, cols = np.nonzero(positional)
+    a, b = _pairs(rows, conf.max_scale_pairs, conf.seed + 1)
+    dq_vec = q[rows[b]] - q[rows[a]]
+    dp_vec = p[rows[b], cols[b]] - p[rows[a], cols[a]]
+    dq, dp = np.linalg.norm(dq_vec, axis=1), np.linalg.norm(dp_vec, axis=1)
+    ok = (dq > 0.05 * spread) & (dp > 0)
+    a, b, dq_vec, dp_vec, dp = a[ok], b[ok], dq_vec[ok], dp_vec[ok], dp[ok]
+    if len(a) == 0:
+        return np.zeros(0), np.zeros(0)
+    votes = wrap_deg(_bearing_deg(dp_vec) - _bearing_deg(dq_vec))
+    direction_sigma_deg = np.degrees(np.hypot(kernel_m[rows[a], cols[a]], kernel_m[rows[b], cols[b]]) / dp)
+    bw = conf.rotation_bandwidth_deg
+    w = rank_w[rows[a], cols[a]] * rank_w[rows[b], cols[b]] * bw**2 / (bw**2 + direction_sigma_deg**2)
+    return votes, w * len(np.unique(rows[np.concatenate([a, b])])) / w.sum()
 
 
 def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float, fine: bool = True) -> np.ndarray:
@@ -201,19 +276,32 @@ def _origin_mode(votes: np.ndarray, weights: np.ndarray, bandwidth: float, fine:
     return mode
 
 
-def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, conf: ConsensusConfig) -> Similarity:
-    """Least-squares 4-DoF similarity from inlier positions, with the yaw combined (by inverse variance)
-    with the inliers' heading votes: on a nearly straight walk positions pin the yaw poorly, headings do."""
-    fit = fit_similarity(q, p)
+def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, weights: np.ndarray, kernel_m: np.ndarray,
+           conf: ConsensusConfig) -> Similarity:  # fmt: skip
+    """Weighted least-squares 4-DoF similarity from inlier positions, with the yaw combined (by inverse
+    variance) with the inliers' heading votes (NaN for position-only ones): on a nearly straight walk
+    positions pin the yaw poorly, headings do."""
+    fit = fit_similarity(q, p, weights=weights)
     yaw_positions = float(np.degrees(np.arctan2(fit.rotation[0, 1], fit.rotation[0, 0])))
-    yaw_headings = mean_angle_deg(phi_deg)
+    headed = np.isfinite(phi_deg)
+    if not headed.any():
+        return fit
+    yaw_headings = mean_angle_deg(phi_deg[headed])
     spread_m = fit.scale * float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).mean()))
-    var_positions = np.degrees(conf.origin_bandwidth_m / max(spread_m, 1e-9)) ** 2 / len(q)
-    var_headings = conf.rotation_bandwidth_deg**2 / len(q)
+    position_m = float(np.sqrt(np.mean(kernel_m**2)))
+    var_positions = np.degrees(position_m / max(spread_m, 1e-9)) ** 2 / len(q)
+    var_headings = conf.rotation_bandwidth_deg**2 / int(headed.sum())
     w = var_headings / (var_positions + var_headings)
     yaw = yaw_headings + w * float(wrap_deg(yaw_positions - yaw_headings))
     rotated = Similarity.from_yaw(fit.scale, yaw, np.zeros(2))
-    return Similarity.from_yaw(fit.scale, yaw, p.mean(axis=0) - rotated.apply(q.mean(axis=0)))
+    mean_q, mean_p = (weights @ q) / weights.sum(), (weights @ p) / weights.sum()
+    return Similarity.from_yaw(fit.scale, yaw, mean_p - rotated.apply(mean_q))
+
+
+def _nearest_within(dist: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """(N,) per image the hypothesis nearest relative to its reach, if within it, else -1."""
+    relative = dist / reach
+    return np.where(relative.min(axis=1) <= 1.0, relative.argmin(axis=1), -1)
 
 
 def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
@@ -224,41 +312,52 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     alpha = np.asarray(yaw_level_deg, float)
     p, h = np.asarray(hyps.east_north_m, float), np.asarray(hyps.heading_deg, float)
     n, k = h.shape
-    valid = np.isfinite(p).all(axis=-1) & np.isfinite(h) & np.isfinite(q).all(axis=-1)[:, None]
-    valid &= np.isfinite(alpha)[:, None]
-    weights = np.where(valid, conf.rank_weight_decay ** np.arange(k)[None, :], 0.0)
+    valid = np.isfinite(p).all(axis=-1) & np.isfinite(q).all(axis=-1)[:, None] & np.isfinite(alpha)[:, None]
+    positional = valid & ~np.isfinite(h)
+    headed = valid & ~positional
+    bw = conf.origin_bandwidth_m
+    kernel_m = np.sqrt(bw**2 + hyps.sigma**2)  # (N, K) each hypothesis' kernel
+    rank_w = np.where(valid, conf.rank_weight_decay ** hyps.ranks.astype(float), 0.0)
+    weights = rank_w * (bw / kernel_m) ** 2  # in the densities and the least squares
+    reach = hyps.reach_m(conf.inlier_delta_m, conf)
     images_with_votes = int(valid.any(axis=1).sum())
     if images_with_votes < conf.min_inliers:
         return _failed(n, f"only {images_with_votes} image(s) with finite hypotheses and poses")
 
     # 1.-3. rotation, scale and origin: every candidate rotation with its candidate scales; the pair whose
     # origin gathers the most images wins
-    phi = wrap_deg(np.where(valid, h - alpha[:, None], 0.0))
+    phi = wrap_deg(np.where(headed, h - alpha[:, None], 0.0))
     spread = float(np.sqrt(((q[np.isfinite(q).all(axis=1)] - np.nanmean(q, axis=0)) ** 2).sum(axis=1).mean()))
+    rotation_votes, rotation_weights = phi[headed], weights[headed]
+    if positional.any():
+        pair_votes, pair_weights = _pair_rotation_votes(q, p, positional, rank_w, kernel_m, spread, conf)
+        rotation_votes = np.concatenate([rotation_votes, pair_votes])
+        rotation_weights = np.concatenate([rotation_weights, pair_weights])
+    if len(rotation_votes) == 0:
+        return _failed(n, "no hypothesis or pair of them votes for the rotation")
     best: tuple | None = None
     failure = ""
-    for phi_c, density_c in _circular_modes_deg(phi[valid], weights[valid], conf.rotation_bandwidth_deg,
+    for phi_c, density_c in _circular_modes_deg(rotation_votes, rotation_weights, conf.rotation_bandwidth_deg,
                                                 conf.rotation_candidates, conf.rotation_min_fraction):  # fmt: skip
-        agree_c = valid & (np.abs(wrap_deg(phi - phi_c)) <= 3 * conf.rotation_bandwidth_deg)
-        scales = _scale_votes(q, p, weights, agree_c, spread, conf)
+        agree_c = positional | (headed & (np.abs(wrap_deg(phi - phi_c)) <= 3 * conf.rotation_bandwidth_deg))
+        scales = _scale_votes(q, p, weights, agree_c, spread, conf, phi_c, positional, hyps.sigma)
         if isinstance(scales, str):
             failure = failure or scales
             continue
         rot = Similarity.from_yaw(1.0, phi_c, np.zeros(2)).rotation
         for s_vote in scales:
             t_c = p - s_vote * (q @ rot.T)[:, None, :]
-            o = _origin_mode(t_c[agree_c], weights[agree_c], conf.origin_bandwidth_m, fine=False)
+            o = _origin_mode(t_c[agree_c], weights[agree_c], bw, fine=False)
             d = np.where(agree_c, np.linalg.norm(t_c - o, axis=-1), np.inf)
-            support = float((weights * np.exp(-0.5 * (d / conf.origin_bandwidth_m) ** 2)).max(axis=1).sum())
+            support = float((rank_w * np.exp(-0.5 * (d / kernel_m) ** 2)).max(axis=1).sum())
             if best is None or support > best[0]:
                 best = (support, phi_c, density_c, agree_c, s_vote, t_c)
     if best is None:
         return _failed(n, failure)
     _, phi_star, rotation_density, agree, s_star, t = best
     assert isinstance(t, np.ndarray)
-    origin = _origin_mode(t[agree], weights[agree], conf.origin_bandwidth_m)
-    dist = np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf)
-    chosen = np.where(dist.min(axis=1) <= conf.inlier_delta_m, dist.argmin(axis=1), -1)
+    origin = _origin_mode(t[agree], weights[agree], bw)
+    chosen = _nearest_within(np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf), reach)
 
     # 4. refine on the inliers
     sim = Similarity.from_yaw(s_star, phi_star, origin)
@@ -266,13 +365,13 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         idx = np.nonzero(chosen >= 0)[0]
         if len(idx) < conf.min_inliers:
             break
-        sim = _refit(q[idx], p[idx, chosen[idx]], h[idx, chosen[idx]] - alpha[idx], conf)
-        residual = hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg)
-        chosen = np.where(residual.min(axis=1) <= conf.inlier_delta_m, residual.argmin(axis=1), -1)
+        pick = (idx, chosen[idx])
+        sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], weights[pick], kernel_m[pick], conf)
+        chosen = _nearest_within(hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg), reach)
 
     # 5. confidence at the refined consensus
     distance = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
-    backing = np.where(valid, weights * np.exp(-0.5 * (distance / conf.origin_bandwidth_m) ** 2), 0.0)
+    backing = np.where(valid, rank_w * np.exp(-0.5 * (distance / kernel_m) ** 2), 0.0)
     confidence = float(backing.max(axis=1).sum() / n)
     n_inliers = int((chosen >= 0).sum())
     reliable = confidence >= conf.min_confidence and n_inliers >= conf.min_inliers

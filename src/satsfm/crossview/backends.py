@@ -20,7 +20,6 @@ import numpy as np
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import Cell
-from satsfm.errors import SatsfmError
 from satsfm.executor import Executor, LocalExecutor
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
@@ -118,26 +117,29 @@ def backend_settings(conf: CrossviewConfig) -> dict:
     """What the chosen backend runs with, and whether it is a simulation (recorded with its hypotheses)."""
     section = conf.backend_conf()
     settings = {} if section is None else asdict(section)
-    if conf.backend == "learned":  # retrained weights in the same folder are other hypotheses
+    if conf.satellite_backend == "learned":  # retrained weights in the same folder are other hypotheses
         from satsfm.learned.backend import weights_of
 
         weights, _ = weights_of(conf.learned.weights)
         settings["weights_sha1"] = hashlib.sha1(weights.read_bytes()).hexdigest()
-    return {"simulation": conf.backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}
+    if conf.with_gps:
+        settings["gps"] = asdict(conf.gps)
+    return {"simulation": conf.satellite_backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}
 
 
-def make_backend(conf: CrossviewConfig) -> Backend:
-    """The backend ``conf.backend`` names, with its settings; a one-line error for an unknown one."""
+def make_backend(conf: CrossviewConfig) -> Backend | None:
+    """The cross-view backend ``conf.backend`` names, with its settings (None for ``gps`` alone); a
+    one-line error for an unknown one."""
     from satsfm.crossview.classical import ClassicalBackend
-    from satsfm.crossview.config import BACKENDS
     from satsfm.crossview.simulated import SimulatedBackend
 
-    if conf.backend == "classical":
+    name = conf.validated().satellite_backend
+    if name == "classical":
         return ClassicalBackend(conf.top_k, conf.seed, conf.classical)
-    if conf.backend == "simulated":
+    if name == "simulated":
         return SimulatedBackend(conf.top_k, conf.seed, conf.simulated)
-    if conf.backend == "learned":
+    if name == "learned":
         from satsfm.learned.backend import LearnedBackend
 
         return LearnedBackend(conf.top_k, conf.seed, conf.learned)
-    raise SatsfmError(f"unknown cross-view backend {conf.backend!r} (known: {', '.join(BACKENDS)})")
+    return None

@@ -6,9 +6,11 @@ from dataclasses import asdict, dataclass, field
 
 from satsfm.crossview.classical.config import ClassicalConfig
 from satsfm.errors import SatsfmError
+from satsfm.gps.source import GPS_BACKEND, GpsConfig
 from satsfm.learned.config import LearnedConfig
 
 BACKENDS = ("classical", "learned", "simulated")
+"""The cross-view backends (matching against the satellite); each may be pooled with ``gps``."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,8 @@ class CrossviewConfig:
     backend: str = "classical"
     """Which backend makes the hypotheses: ``classical`` (training-free), ``learned`` (a trained retriever,
     ``satsfm train retrieval``) or ``simulated`` (drawn from the site's truth by ``simulated``'s noise model,
-    labelled as a simulation everywhere)."""
+    labelled as a simulation everywhere); ``gps`` (each photo's EXIF GPS fix alone, no satellite needed),
+    or a cross-view backend pooled with it (``classical+gps``)."""
     top_k: int = 5
     """Hypotheses per image."""
     cell_m: float = 70.0
@@ -54,10 +57,35 @@ class CrossviewConfig:
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     simulated: SimulatedConfig = field(default_factory=SimulatedConfig)
     learned: LearnedConfig = field(default_factory=LearnedConfig)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+
+    @property
+    def satellite_backend(self) -> str | None:
+        """The cross-view backend ``backend`` names, None for ``gps`` alone."""
+        names = [n for n in self.backend.split("+") if n != GPS_BACKEND]
+        return names[0] if names else None
+
+    @property
+    def with_gps(self) -> bool:
+        """Whether the images' EXIF GPS fixes are hypotheses too."""
+        return GPS_BACKEND in self.backend.split("+")
+
+    def validated(self) -> CrossviewConfig:
+        """Self, or a one-line error for a backend name that is not a cross-view backend, ``gps`` or one
+        of them pooled with ``gps``."""
+        names = self.backend.split("+")
+        satellite = [n for n in names if n != GPS_BACKEND]
+        if any(n not in BACKENDS for n in satellite) or len(satellite) > 1 or len(names) != len(set(names)) \
+                or len(names) > 2:  # fmt: skip
+            known = ", ".join((*BACKENDS, GPS_BACKEND, *(f"{b}+{GPS_BACKEND}" for b in BACKENDS)))
+            raise SatsfmError(f"unknown cross-view backend {self.backend!r} (known: {known})")
+        self.gps.validated()
+        return self
 
     def backend_conf(self) -> ClassicalConfig | SimulatedConfig | LearnedConfig | None:
-        """The chosen backend's own settings (None for a backend without them)."""
-        return getattr(self, self.backend, None) if self.backend in BACKENDS else None
+        """The cross-view backend's own settings (None without one)."""
+        name = self.satellite_backend
+        return getattr(self, name, None) if name in BACKENDS else None
 
     def to_dict(self) -> dict:
         return asdict(self)

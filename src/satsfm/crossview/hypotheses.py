@@ -3,7 +3,9 @@ WRIVA-CVGL predictions ``OUT/crossview/submission/<site>/<stem>.json``.
 
 A hypothesis is a 3-DoF ground pose: east/north metres in the site's local ENU frame (its origin is
 stored in the file), its lat/lon, a true heading, a score (higher is better; backends say how it is
-scaled), the satellite cell it came from and the backend that made it. Hypotheses are ranked best first.
+scaled), the satellite cell it came from and the backend that made it. A position-only hypothesis (the
+``gps`` source: a phone's fix) has no heading and states its uncertainty. Hypotheses are ranked best
+first; pooled sources (``classical+gps``) keep each source's ranking, one after the other.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.submission import labelled_status, prediction_from_pose, write_prediction
 
 HYPOTHESES_VERSION = 1
+FALLBACK_BACKEND = "fallback"
+"""The backend name of a stand-in hypothesis for an image its backend could not localise (the site's
+centre): written so that every image has a prediction, never a vote in the consensus."""
 
 
 @dataclass(frozen=True)
@@ -29,10 +34,14 @@ class Hypothesis:
     north_m: float
     lat_deg: float
     lon_deg: float
-    heading_deg: float
+    heading_deg: float | None
+    """True heading, clockwise from north; None for a position-only hypothesis."""
     score: float
     cell_id: str
+    """The satellite cell it came from; "" for one that came from no cell (``gps``)."""
     backend: str
+    sigma_m: float = 0.0
+    """Stated 1-sigma horizontal uncertainty, metres; 0: none stated (cross-view backends)."""
 
 
 @dataclass(frozen=True)
@@ -61,8 +70,10 @@ class ImageHypotheses:
                    data["confidence"])  # fmt: skip
 
     def top_cam_from_enu(self) -> np.ndarray:
-        """The camera rotation the top-1 hypothesis stands for: its heading, the image's pitch, no roll."""
-        return cam_from_enu_from_heading_pitch_roll(self.hypotheses[0].heading_deg, self.pitch_deg, 0.0)
+        """The camera rotation the top-1 hypothesis stands for: its heading (north for a position-only
+        one, whose status says the heading is unknown), the image's pitch, no roll."""
+        heading = self.hypotheses[0].heading_deg
+        return cam_from_enu_from_heading_pitch_roll(0.0 if heading is None else heading, self.pitch_deg, 0.0)
 
 
 @dataclass(frozen=True)

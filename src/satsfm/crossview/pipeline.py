@@ -8,7 +8,9 @@ Each image's camera is the user's calibration, else its SfM camera when a submod
 its EXIF prior (``satsfm.camera.prior``), else unknown. Given SfM submodels, each registered image's pitch
 and roll come from its submodel's gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the
 backend's own search, and where its ground ends from the points it observes
-(``sfm.ground.ground_rows_of_submodels``). Nothing here reads the site's ``reference/``.
+(``sfm.ground.ground_rows_of_submodels``). With ``gps`` (alone or pooled, ``satsfm.gps.source``) each
+image's EXIF GPS fix is a hypothesis too; alone, the site needs no raster (its frame is then at the
+fixes' median). Nothing here reads the site's ``reference/``.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
 from satsfm.executor import Executor
 from satsfm.geo.raster import GeoRaster
+from satsfm.gps.source import frame_of_fixes, gps_hypotheses, pooled, read_fixes
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
 from satsfm.sfm.ground import ground_rows_of_submodels
@@ -107,8 +110,8 @@ def run(
     another run folder of the site whose hypotheses are copied when they ran with the same settings.
     ``calibration``: the user's calibration file (``satsfm.camera.calibration``). ``executor``: where the
     images run (``satsfm.executor``; this process by default)."""
-    conf = conf or CrossviewConfig()
-    site = load_site(site_dir, require_rasters=True)
+    conf = (conf or CrossviewConfig()).validated()
+    site = load_site(site_dir, require_rasters=conf.satellite_backend is not None)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
     queries = image_queries(site, submodels, calibration)
@@ -126,26 +129,38 @@ def run(
             log.info("crossview: reusing %s", folder / "hypotheses.json")
             return read_hypotheses(hyp_path)
     config_path = cv_dir / "config.json"
-    area = search_area(site, conf)
-    _check_rasters(area)
     started = time.perf_counter()
-    with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False, disable=None) as bar:
-        store = ImageStore(cv_dir / "images", settings, lambda stem: bar.update())
-        images = backend.localize_all(queries, area, store, executor)
-    if store.resumed:
-        log.info("crossview: resumed: %d of %d images finished by an earlier run, %d redone", store.resumed,
-                 len(queries), store.done)  # fmt: skip
-    hyps = HypothesisSet(site.name, area.frame, conf.backend, images, settings["backend"])
+    fixes, notes = read_fixes(site.image_paths) if conf.with_gps else ({}, {})
+    if backend is None:
+        frame = site_frame([GeoRaster(p) for p in site.raster_paths]) if site.raster_paths else frame_of_fixes(fixes)
+        log.info("crossview: backend %s: no cross-view matching, each image's EXIF GPS fix alone", conf.backend)
+        images = gps_hypotheses(site.stems, fixes, notes, frame, conf.gps)
+        where = f"{len(fixes)} of {len(images)} images with a GPS fix"
+    else:
+        area = search_area(site, conf)
+        _check_rasters(area)
+        frame = area.frame
+        with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False,
+                  disable=None) as bar:  # fmt: skip
+            store = ImageStore(cv_dir / "images", settings, lambda stem: bar.update())
+            images = backend.localize_all(queries, area, store, executor)
+        if store.resumed:
+            log.info("crossview: resumed: %d of %d images finished by an earlier run, %d redone", store.resumed,
+                     len(queries), store.done)  # fmt: skip
+        if conf.with_gps:
+            images = pooled(images, gps_hypotheses(site.stems, fixes, notes, frame, conf.gps))
+        where = f"{len(area.cells)} cells in {len(area.rasters)} raster(s)" + (
+            f", {len(fixes)} images with a GPS fix" if conf.with_gps else "")  # fmt: skip
+    hyps = HypothesisSet(site.name, frame, conf.backend, images, settings["backend"])
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
-    shutil.rmtree(cv_dir / "images")  # finished: the stage as a whole is reused from here on
+    shutil.rmtree(cv_dir / "images", ignore_errors=True)  # finished: the stage as a whole is reused from here on
     sources = Counter(q.intrinsics_source for q in queries)
     log.info(
-        "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %d cells in %d raster(s), "
-        "top-%d each, %.1f s -> %s",
+        "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %s, top-%d each, %.1f s -> %s",
         conf.backend, len(images), ", ".join(f"{n} {src}" for src, n in sorted(sources.items())),
         sum(q.gravity_pitch_roll_deg is not None for q in queries), sum(q.ground_rows_px is not None for q in queries),
-        len(area.cells), len(area.rasters), conf.top_k, time.perf_counter() - started, cv_dir,
+        where, conf.top_k, time.perf_counter() - started, cv_dir,
     )  # fmt: skip
     return hyps

@@ -65,26 +65,54 @@ def _thumbnail(path: Path) -> str | None:
         return None
 
 
+CANVAS_PX_PER_M = 2.0
+CANVAS_MARGIN_M = 20.0
+
+
 def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
     """What the map draws, in the pixels of the site's first raster (row down): its image, the cameras,
-    their hypotheses and the truth."""
-    site = load_site(site_dir, require_rasters=True)
-    raster = GeoRaster(site.raster_paths[0])
-    step = max(1, int(np.ceil(max(raster.width, raster.height) / MAX_MAP_PX)))
-    image = _data_uri(_jpeg(raster.read_rgb()[::step, ::step]), "image/jpeg")
+    their hypotheses and the truth. A site without a raster gets a blank canvas of the cameras' extent in
+    ENU metres (``CANVAS_PX_PER_M``, ``CANVAS_MARGIN_M`` about them)."""
+    site = load_site(site_dir)
     features = read_json_object(out_dir / "export" / "cameras.geojson")["features"]
     hyp_path = out_dir / "crossview" / "hypotheses.json"
     hyps = read_hypotheses(hyp_path) if hyp_path.exists() else None
     truth = site.reference_extrinsics()
-    frame = hyps.frame if hyps is not None else LocalEnu(*raster.center_lat_lon)
+    if site.raster_paths:
+        raster = GeoRaster(site.raster_paths[0])
+        step = max(1, int(np.ceil(max(raster.width, raster.height) / MAX_MAP_PX)))
+        image = _data_uri(_jpeg(raster.read_rgb()[::step, ::step]), "image/jpeg")
+        frame = hyps.frame if hyps is not None else LocalEnu(*raster.center_lat_lon)
+        width, height, px_per_m, name = (
+            raster.width,
+            raster.height,
+            1.0 / float(np.mean(raster.gsd_m)),
+            raster.path.name,
+        )
+
+        def pixel(lat: float, lon: float) -> list[float]:
+            col, row = raster.pixel_from_lat_lon(lat, lon)
+            return [round(float(col), 2), round(float(row), 2)]
+    else:
+        lonlat = np.array([f["geometry"]["coordinates"] for f in features]).reshape(-1, 2)
+        frame = hyps.frame if hyps is not None else LocalEnu.from_mean(lonlat[:, 1], lonlat[:, 0])
+        lat = np.concatenate([lonlat[:, 1], [r.lat_deg for r in truth.values()]])
+        lon = np.concatenate([lonlat[:, 0], [r.lon_deg for r in truth.values()]])
+        enu = frame.enu_from_lla(lat, lon, np.zeros(len(lat))).reshape(-1, 3)
+        east0, north1 = enu[:, 0].min() - CANVAS_MARGIN_M, enu[:, 1].max() + CANVAS_MARGIN_M
+        px_per_m = CANVAS_PX_PER_M
+        width = int(np.ceil((enu[:, 0].max() + CANVAS_MARGIN_M - east0) * px_per_m))
+        height = int(np.ceil((north1 - enu[:, 1].min() + CANVAS_MARGIN_M) * px_per_m))
+        image = _data_uri(_jpeg(np.full((8, 8, 3), 235, np.uint8)), "image/jpeg")
+        name = "a blank canvas (the site has no satellite raster), ENU metres"
+
+        def pixel(lat: float, lon: float) -> list[float]:
+            east, north, _ = frame.enu_from_lla(lat, lon, 0.0)
+            return [round(float((east - east0) * px_per_m), 2), round(float((north1 - north) * px_per_m), 2)]
+
     parts = sorted({f["properties"]["part"] for f in features if f["properties"]["part"] is not None})
     colours = {p: PART_COLOURS[k % len(PART_COLOURS)] for k, p in enumerate(parts)}
     images = {p.stem: p for p in site.image_paths}
-
-    def pixel(lat: float, lon: float) -> list[float]:
-        col, row = raster.pixel_from_lat_lon(lat, lon)
-        return [round(float(col), 2), round(float(row), 2)]
-
     cameras = []
     for f in features:
         prop = f["properties"]
@@ -104,16 +132,16 @@ def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
         if hyps is not None and stem in hyps.images:
             for h in hyps.images[stem].hypotheses:
                 entry = {"east_m": round(h.east_m, 2), "north_m": round(h.north_m, 2),
-                         "heading_deg": round(h.heading_deg, 1), "score": round(h.score, 4),
+                         "heading_deg": None if h.heading_deg is None else round(h.heading_deg, 1),
+                         "score": round(h.score, 4),
                          "cell": h.cell_id}  # fmt: skip
                 if ref is not None:
                     entry["error_m"] = round(float(np.hypot(h.east_m - east, h.north_m - north)), 2)
                 camera["hypotheses"].append(entry)
         cameras.append(camera)
-    gsd_px = 1.0 / float(np.mean(raster.gsd_m))
-    return {"image": image, "width": raster.width, "height": raster.height, "px_per_m": gsd_px, "cameras": cameras,
+    return {"image": image, "width": width, "height": height, "px_per_m": px_per_m, "cameras": cameras,
             "legend": [[f"part {p}", c] for p, c in colours.items()] + [["cross-view fallback", FALLBACK_COLOUR]],
-            "raster": raster.path.name}  # fmt: skip
+            "raster": name}  # fmt: skip
 
 
 def _table(header: list[str], rows: list[list[Any]]) -> str:

@@ -57,6 +57,8 @@ def score_retrieval(hyps: HypothesisSet, site_dir: str | Path, conf: CrossviewCo
         at_5 += bool(ranks) and ranks[0] < 5
         if ranks and ranks[0] < 5:
             best = image.hypotheses[ranks[0]]
-            heading_ok += abs(angle_diff_deg(best.heading_deg, heading)) <= HEADING_WITHIN_DEG
+            heading_ok += (
+                best.heading_deg is not None and abs(angle_diff_deg(best.heading_deg, heading)) <= HEADING_WITHIN_DEG
+            )
     share = (lambda k: k / n) if n else (lambda k: 0.0)
     return RetrievalScore(n, share(at_1), share(at_5), share(heading_ok))

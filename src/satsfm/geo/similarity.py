@@ -52,17 +52,21 @@ class Similarity:
                           self.scale * self.rotation @ other.translation + self.translation)  # fmt: skip
 
 
-def fit_similarity(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> Similarity:
-    """The similarity minimising ``sum ||dst - T(src)||^2`` over points ``(N, D)``, N >= D (proper rotation)."""
+def fit_similarity(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True,
+                   weights: np.ndarray | None = None) -> Similarity:  # fmt: skip
+    """The similarity minimising ``sum w ||dst - T(src)||^2`` over points ``(N, D)``, N >= D (proper
+    rotation); ``weights`` ``(N,)`` > 0, all 1 when not given."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
-    mu_s, mu_d = src.mean(0), dst.mean(0)
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    mu_s, mu_d = w @ src, w @ dst
     a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / len(src)
+    cov = (b * w[:, None]).T @ a
     u, sig, vt = np.linalg.svd(cov)
     d = np.ones(len(sig))
     d[-1] = np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0
     rotation = u @ np.diag(d) @ vt
-    var_s = (a**2).sum() / len(src)
+    var_s = float(w @ (a**2).sum(axis=1))
     scale = float((sig * d).sum() / var_s) if with_scale and var_s > 0 else 1.0
     return Similarity(scale, rotation, mu_d - scale * rotation @ mu_s)
 

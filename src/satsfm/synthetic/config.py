@@ -58,6 +58,15 @@ class SynthConfig:
     """With several devices: their principal points lie off the centre by up to this fraction of the size."""
     exif_strip_fraction: float = 0.0
     """Fraction of the images written without EXIF (no focal length to start SfM or the matcher from)."""
+    gps_fraction: float = 0.0
+    """Fraction of the images (of those with EXIF) whose EXIF holds a phone GPS fix; 0: none."""
+    gps_sigma_m: float = 8.0
+    """A fix's error per axis (Gaussian), metres; written as its ``GPSDOP`` (the accuracy it states)."""
+    gps_outlier_rate: float = 0.2
+    """Fraction of the fixes that are outliers, ``gps_outlier_range_m`` away in a uniform direction (still
+    stating ``gps_sigma_m``, as a phone does)."""
+    gps_outlier_range_m: tuple[float, float] = (50.0, 500.0)
+    """How far an outlier fix lies from the truth, metres (uniform)."""
     camera_height_m: float = 1.6
     """Mean height the devices are held at above the ground."""
     camera_height_jitter_m: float = 0.3
@@ -129,6 +138,15 @@ class SynthConfig:
                 f"principal offset {self.max_principal_offset} is outside 0..0.2",
             ),
             (0.0 <= self.exif_strip_fraction <= 1.0, f"EXIF strip fraction {self.exif_strip_fraction} is outside 0..1"),
+            (
+                0.0 <= self.gps_fraction <= 1.0 and 0.0 <= self.gps_outlier_rate <= 1.0,
+                f"GPS fraction {self.gps_fraction} and outlier rate {self.gps_outlier_rate} must lie in 0..1",
+            ),
+            (0.0 < self.gps_sigma_m <= 100.0, f"GPS sigma {self.gps_sigma_m} m is outside (0, 100]"),
+            (
+                0.0 <= self.gps_outlier_range_m[0] <= self.gps_outlier_range_m[1] <= 10000.0,
+                f"GPS outlier range {self.gps_outlier_range_m} m is not an interval in 0..10000",
+            ),
             (
                 self.camera_height_m - self.camera_height_jitter_m >= 0.3
                 and self.camera_height_m + self.camera_height_jitter_m <= 10.0

@@ -3,12 +3,14 @@
 Output::
 
     <site>/ground/<stem>.jpg           limited-FOV ground images from several devices, with their EXIF
-                                       (``satsfm.synthetic.devices``; a fraction stripped when asked)
+                                       (``satsfm.synthetic.devices``; a fraction stripped when asked; a
+                                       phone GPS fix in a fraction of them when asked, ``gps_*``)
     <site>/maxar/<date>-synthetic.tif  the true ortho, UTM CRS, north-up
     <site>/reference/<stem>.json       WRIVA v4.2 metadata: lat/lon/alt, omega/phi/kappa (ENU, true north), intrinsics
     <site>/site.json                   generator record: config, CRS and grid origin, devices, buildings,
                                        doppelganger groups, zones, and per image its device, zone, pose in the
-                                       grid frame, visible buildings and faces, degradation, whether it has EXIF
+                                       grid frame, visible buildings and faces, degradation, whether it has EXIF,
+                                       its GPS fix's offset from the truth and whether it is an outlier
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from satsfm.errors import SatsfmError
 from satsfm.geo.orientation import cam_from_enu_from_heading_pitch_roll, rot_z_deg
 from satsfm.geo.raster import write_geotiff
 from satsfm.geo.utm import meridian_convergence_deg, utm_crs_for
+from satsfm.gps.exif import TAG_GPS_IFD, GpsFix, gps_ifd
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.wriva import WrivaExtrinsics, WrivaMetadata, write_metadata
 from satsfm.synthetic.config import SynthConfig, check_seed
@@ -58,6 +61,9 @@ class CameraSample:
     degradation: str | None
     device: int
     exif: bool
+    gps_offset_m: np.ndarray | None
+    """(2,) grid east/north metres from the truth to its EXIF GPS fix; None: no fix written."""
+    gps_outlier: bool
 
     @property
     def cam_from_grid(self) -> np.ndarray:
@@ -71,6 +77,13 @@ def sample_cameras(conf: SynthConfig, layout: Layout) -> list[CameraSample]:
     device_rng = np.random.default_rng([conf.seed, 12])
     devices = device_rng.integers(0, conf.cameras, conf.images)
     with_exif = device_rng.uniform(size=conf.images) >= conf.exif_strip_fraction
+    gps_rng = np.random.default_rng([conf.seed, 14])
+    with_gps = with_exif & (gps_rng.uniform(size=conf.images) < conf.gps_fraction)
+    gps_outlier = gps_rng.uniform(size=conf.images) < conf.gps_outlier_rate
+    gps_offset = gps_rng.normal(0.0, conf.gps_sigma_m, (conf.images, 2))
+    away_m = gps_rng.uniform(*conf.gps_outlier_range_m, conf.images)
+    away_rad = gps_rng.uniform(0.0, 2 * np.pi, conf.images)
+    gps_offset[gps_outlier] = np.stack([away_m * np.sin(away_rad), away_m * np.cos(away_rad)], -1)[gps_outlier]
     device_height = conf.camera_height_m + device_rng.uniform(-1, 1, conf.cameras) * conf.camera_height_jitter_m
     lengths = np.array([loop.length_m for loop in layout.loops])
     counts = np.floor(conf.images * lengths / lengths.sum()).astype(int)
@@ -109,6 +122,8 @@ def sample_cameras(conf: SynthConfig, layout: Layout) -> list[CameraSample]:
                     degradation=KINDS[kind[k]] if draw[k] < fraction else None,
                     device=device,
                     exif=bool(with_exif[i]),
+                    gps_offset_m=gps_offset[i] if with_gps[i] else None,
+                    gps_outlier=bool(with_gps[i] and gps_outlier[i]),
                 )
             )
     return samples
@@ -198,10 +213,15 @@ def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool =
         taken = (
             f"{conf.capture_date.replace('-', ':')} {10 + 2 * i // 3600:02d}:{2 * i // 60 % 60:02d}:{2 * i % 60:02d}"
         )
+        lon, lat = to_lonlat.transform(e0 + cam.center[0], n0 + cam.center[1])
         exif = {"exif": device.exif(taken)} if cam.exif else {}
+        if cam.gps_offset_m is not None:
+            gps_lon, gps_lat = to_lonlat.transform(e0 + cam.center[0] + cam.gps_offset_m[0],
+                                                   n0 + cam.center[1] + cam.gps_offset_m[1])  # fmt: skip
+            fix = GpsFix(gps_lat, gps_lon, conf.ground_alt_m + cam.center[2], dop=conf.gps_sigma_m)
+            exif["exif"].get_ifd(TAG_GPS_IFD).update(gps_ifd(fix))
         Image.fromarray(rgb).save(out_dir / "ground" / f"{cam.stem}.jpg", "JPEG", quality=conf.jpeg_quality, **exif)
 
-        lon, lat = to_lonlat.transform(e0 + cam.center[0], n0 + cam.center[1])
         gamma_deg = meridian_convergence_deg(crs, lat, lon)
         # grid_from_enu turns counter-clockwise by gamma: a true azimuth a has grid azimuth a - gamma.
         cam_from_enu = cam.cam_from_grid @ rot_z_deg(gamma_deg)
@@ -218,6 +238,8 @@ def synthesize_site(conf: SynthConfig, out_dir: str | Path, *, overwrite: bool =
         images[cam.stem] = {
             "device": cam.device,
             "exif": cam.exif,
+            "gps_offset_grid_m": None if cam.gps_offset_m is None else [float(v) for v in cam.gps_offset_m],
+            "gps_outlier": cam.gps_outlier,
             "zone": cam.zone,
             "loop": cam.loop,
             "center_grid_m": [float(v) for v in cam.center],

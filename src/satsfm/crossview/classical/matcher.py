@@ -16,7 +16,7 @@ from satsfm.crossview.classical.ncc import Spectra, Template, quarter_turns
 from satsfm.crossview.classical.satellite import GroundMapSpectra, SatelliteCache, native_resolution_m
 from satsfm.crossview.classical.view import Candidate, Prepared, View, ground_m2, prepare
 from satsfm.crossview.groundmap import GroundMap, Sightings, view_sightings
-from satsfm.crossview.hypotheses import ImageHypotheses
+from satsfm.crossview.hypotheses import FALLBACK_BACKEND, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.executor import Executor, LocalExecutor
 
@@ -313,5 +313,5 @@ def _second_look(shared: tuple[ClassicalBackend, SearchArea, GroundMapSpectra | 
 def unreadable(stem: str, area: SearchArea) -> ImageHypotheses:
     """The fallback of an image that cannot be read: one hypothesis at the search area's centre."""
     east_min, east_max, north_min, north_max = area.bounds_enu_m
-    centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, "fallback")
+    centre = area.hypothesis((east_min + east_max) / 2, (north_min + north_max) / 2, 0.0, -1.0, FALLBACK_BACKEND)
     return ImageHypotheses(stem, (centre,), 0.0, "fallback: image unreadable, site centre", 0.0)
