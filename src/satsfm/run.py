@@ -19,9 +19,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import numpy as np
+
 from satsfm.alignment.pipeline import run as align_run
 from satsfm.config import DemoConfig, RunConfig
-from satsfm.crossview.hypotheses import HypothesisSet
+from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
@@ -36,10 +38,23 @@ from satsfm.timing import timed
 log = logging.getLogger(__name__)
 
 
-def priors_from_hypotheses(hyps: HypothesisSet) -> dict[str, PosePrior]:
-    """Each image's top-1 as SfM's pose prior, where it has a heading."""
-    return {stem: PosePrior(im.top.east_m, im.top.north_m, im.top.heading_deg)
-            for stem, im in hyps.images.items() if im.top is not None and im.top.heading_deg is not None}  # fmt: skip
+def priors_from_hypotheses(hyps: HypothesisSet, reach_m: float, sigma_reach: float) -> dict[str, PosePrior]:
+    """Each image's SfM pose prior: its cross-view top-1, or, where it has a position-only fix (``gps``),
+    the best-ranked headed hypothesis within reach of the fix (``max(reach_m, sigma_reach * sigma)``)
+    when the top-1 is not; none for an image without a headed hypothesis."""
+    priors = {}
+    for stem, im in hyps.images.items():
+        headed = [h for h in im.hypotheses if h.heading_deg is not None and h.backend != FALLBACK_BACKEND]
+        if not headed:
+            continue
+        best = headed[0]
+        for fix in (h for h in im.hypotheses if h.heading_deg is None and h.backend != FALLBACK_BACKEND):
+            reach = max(reach_m, sigma_reach * fix.sigma_m)
+            near = [h for h in headed if np.hypot(h.east_m - fix.east_m, h.north_m - fix.north_m) <= reach]
+            best = near[0] if near else best
+        assert best.heading_deg is not None
+        priors[stem] = PosePrior(best.east_m, best.north_m, best.heading_deg)
+    return priors
 
 
 def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
@@ -51,13 +66,16 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.toml").write_text(f"# satsfm run {site.root.resolve()}\n" + to_toml(conf))
+    reach = (conf.align.outlier_threshold_m, conf.align.consensus.sigma_reach)
     timings: dict[str, float] = {}
 
     if conf.priors_for_sfm:
         with timed(timings, "crossview"):
             hyps = crossview_run(site.root, out_dir, conf.crossview, calibration=conf.calibration, executor=executor)
         with timed(timings, "sfm"):
-            sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps), calibration=conf.calibration)
+            sfm_run(
+                site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps, *reach), calibration=conf.calibration
+            )
     else:
         # the second pass prunes by the first's headings: none without a cross-view backend
         two_passes = conf.resolve_doppelgangers and conf.sfm.doppelganger != "none" \
@@ -70,7 +88,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                                  calibration=conf.calibration, executor=executor)  # fmt: skip
         if two_passes:
             with timed(timings, "sfm"):
-                sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps),
+                sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps, *reach),
                               pairs_from_priors=False, matches_from=first, calibration=conf.calibration)  # fmt: skip
             with timed(timings, "crossview"):
                 crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,

@@ -20,6 +20,7 @@ from satsfm.geo.enu import LocalEnu
 from satsfm.gps.exif import TAG_GPS_IFD, GpsFix, gps_ifd, replace_exif
 from satsfm.gps.source import GpsConfig, gps_hypotheses, pooled, sigma_m
 from satsfm.io.submission import read_predictions
+from satsfm.run import priors_from_hypotheses
 from satsfm.sfm.submodel import read_submodels
 
 FRAME = LocalEnu(55.7, 13.2, 40.0)
@@ -114,3 +115,20 @@ def test_a_gps_run_places_a_walk_on_a_site_without_rasters(campus_walk, walk_run
     shutil.copy(next((campus_walk / "ground").glob("*.jpg")), empty / "ground" / "a.jpg")
     with pytest.raises(SatsfmError, match="no image has an EXIF GPS fix"):
         crossview_run(empty, tmp_path / "out-empty", CrossviewConfig(backend="gps"))
+
+
+def test_sfm_priors_take_the_headed_hypothesis_a_fix_backs():
+    def h(east, heading, backend="classical", sigma=0.0):
+        return Hypothesis(east, 0.0, 0.0, 0.0, heading, 1.0, "c", backend, sigma)
+
+    images = {
+        "backed": ImageHypotheses("backed", (h(100.0, 10.0), h(3.0, 20.0), h(5.0, 30.0), h(0.0, None, "gps", 8.0))),
+        "top-backed": ImageHypotheses("top-backed", (h(1.0, 10.0), h(3.0, 20.0), h(0.0, None, "gps", 8.0))),
+        "unbacked": ImageHypotheses("unbacked", (h(100.0, 10.0), h(200.0, 20.0), h(0.0, None, "gps", 8.0))),
+        "fix only": ImageHypotheses("fix only", (h(0.0, None, "gps", 8.0),)),
+        "unreadable": ImageHypotheses("unreadable", (h(0.0, 0.0, "fallback"),)),
+    }
+    priors = priors_from_hypotheses(HypothesisSet("s", FRAME, "classical+gps", images), 15.0, 3.0)
+    assert (priors["backed"].east_m, priors["backed"].heading_deg) == (3.0, 20.0)
+    assert priors["top-backed"].east_m == 1.0 and priors["unbacked"].east_m == 100.0
+    assert "fix only" not in priors and "unreadable" not in priors
