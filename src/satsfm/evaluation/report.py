@@ -1,9 +1,10 @@
 """``OUT/report.html``: one self-contained page a person explores, with nothing to fetch at view time.
 
 - A zoomable map (Leaflet 1.9.4, vendored in ``assets/`` with its BSD-2 licence and inlined): the
-  satellite image with every camera as a dot and a heading tick, coloured by the part of the submodel
-  that placed it (grey: a cross-view fallback), each marker's element carrying ``data-stem``; the true
-  cameras, when the site has them, as black crosses joined to their estimates. Clicking a camera shows
+  satellite image (a blank canvas for a site without one) with every camera as a dot and a heading
+  tick, coloured by the part of the submodel that placed it (grey: a cross-view fallback), each marker's
+  element carrying ``data-stem``; the true cameras, when the site has them, as black crosses joined to
+  their estimates. Clicking a camera shows
   its thumbnail, status, confidence, part, error (when known) and its top-K hypotheses.
 - The paper's tables and the error CDF, from ``eval/summaries.json`` (when the run was evaluated).
 - The consensus per submodel as pictures: where each part put its images and where their top-1
@@ -83,12 +84,8 @@ def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
         step = max(1, int(np.ceil(max(raster.width, raster.height) / MAX_MAP_PX)))
         image = _data_uri(_jpeg(raster.read_rgb()[::step, ::step]), "image/jpeg")
         frame = hyps.frame if hyps is not None else LocalEnu(*raster.center_lat_lon)
-        width, height, px_per_m, name = (
-            raster.width,
-            raster.height,
-            1.0 / float(np.mean(raster.gsd_m)),
-            raster.path.name,
-        )
+        width, height, name = raster.width, raster.height, raster.path.name
+        px_per_m = 1.0 / float(np.mean(raster.gsd_m))
 
         def pixel(lat: float, lon: float) -> list[float]:
             col, row = raster.pixel_from_lat_lon(lat, lon)
