@@ -6,7 +6,7 @@ to the same fixes by pycolmap's robust similarity) and beside the fixes as given
 
     python benchmarks/gps_lund.py [--fraction 0.3] [--seed 0] [--keep DIR] [--results benchmarks/results/gps.md]
 
-The copy's EXIF is rewritten in place of the original segment (``satsfm.gps.exif.replace_exif``): the
+The copy's EXIF is rewritten in place of the original segment (``satsfm.gps.exif.with_fix``): the
 pixels are the original's, byte for byte.
 """
 
@@ -25,7 +25,7 @@ from PIL import Image
 
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.geo.enu import LocalEnu
-from satsfm.gps.exif import TAG_GPS_IFD, GpsFix, gps_ifd, read_gps, replace_exif
+from satsfm.gps.exif import GpsFix, read_gps, with_fix
 from satsfm.io.submission import read_predictions
 from satsfm.run import RunConfig, run
 
@@ -48,13 +48,11 @@ def corrupted_copy(src: Path, out: Path, fraction: float, seed: int,
             if fix is None:
                 raise SystemExit(f"{path}: {note}")
             original[path.stem] = fix
-            if path.stem in moved:
-                exif = image.getexif()
-                distance_m, bearing = rng.uniform(*range_m), rng.uniform(0.0, 2 * np.pi)
-                lat, lon, _ = LocalEnu(fix.lat_deg, fix.lon_deg).lla_from_enu(
-                    [distance_m * np.sin(bearing), distance_m * np.cos(bearing), 0.0])  # fmt: skip
-                exif.get_ifd(TAG_GPS_IFD).update(gps_ifd(GpsFix(float(lat), float(lon))))
-                data = replace_exif(data, exif.tobytes())
+        if path.stem in moved:
+            distance_m, bearing = rng.uniform(*range_m), rng.uniform(0.0, 2 * np.pi)
+            lat, lon, _ = LocalEnu(fix.lat_deg, fix.lon_deg).lla_from_enu(
+                [distance_m * np.sin(bearing), distance_m * np.cos(bearing), 0.0])  # fmt: skip
+            data = with_fix(data, GpsFix(float(lat), float(lon)))
         (out / "ground" / path.name).write_bytes(data)
     return original, moved
 

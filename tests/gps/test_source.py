@@ -1,13 +1,11 @@
 """The gps hypothesis source: uncertainties, images without a fix, pooling, and a whole run on a site
 without satellite rasters."""
 
-import io
 import json
 import shutil
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from satsfm.alignment.pipeline import run as align_run
 from satsfm.alignment.poses import hypothesis_arrays
@@ -17,7 +15,7 @@ from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.errors import SatsfmError
 from satsfm.evaluation.report import write_report
 from satsfm.geo.enu import LocalEnu
-from satsfm.gps.exif import TAG_GPS_IFD, GpsFix, gps_ifd, replace_exif
+from satsfm.gps.exif import GpsFix, with_fix
 from satsfm.gps.source import GpsConfig, gps_hypotheses, pooled, sigma_m
 from satsfm.io.submission import read_predictions
 from satsfm.run import priors_from_hypotheses
@@ -89,11 +87,7 @@ def test_a_gps_run_places_a_walk_on_a_site_without_rasters(campus_walk, walk_run
         truth[path.stem] = (ref["lat"], ref["lon"])
         east, north = rng.normal(0, 3.0, 2) + (80.0 if k in (3, 9) else 0.0)
         lat, lon, _ = LocalEnu(ref["lat"], ref["lon"]).lla_from_enu([east, north, 0.0])
-        data = path.read_bytes()
-        with Image.open(io.BytesIO(data)) as image:
-            exif = image.getexif()
-        exif.get_ifd(TAG_GPS_IFD).update(gps_ifd(GpsFix(float(lat), float(lon), dop=3.0)))
-        (site / "ground" / path.name).write_bytes(replace_exif(data, exif.tobytes()))
+        (site / "ground" / path.name).write_bytes(with_fix(path.read_bytes(), GpsFix(float(lat), float(lon), dop=3.0)))
     out = tmp_path / "out"
     shutil.copytree(sfm_out / "sfm", out / "sfm")
     hyps = crossview_run(site, out, CrossviewConfig(backend="gps"), submodels=read_submodels(out))

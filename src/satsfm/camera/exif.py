@@ -67,7 +67,9 @@ class ExifCamera:
         return ((self.make or "").strip(), (self.model or "").strip())
 
 
-def _number(value: object) -> float | None:
+def exif_number(value: object) -> float | None:
+    """A number from an EXIF value as Pillow reads it (an ``IFDRational``, an int, a float or a
+    (numerator, denominator) pair); None when unreadable or not finite."""
     try:
         number = float(value[0]) / float(value[1]) if isinstance(value, tuple) else float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError, ZeroDivisionError, IndexError):
@@ -75,7 +77,8 @@ def _number(value: object) -> float | None:
     return number if np.isfinite(number) else None
 
 
-def _text(value: object) -> str | None:
+def exif_text(value: object) -> str | None:
+    """A text from an EXIF value (str or bytes), stripped of NULs and spaces; None when empty or not text."""
     if isinstance(value, bytes):
         value = value.decode("utf-8", "replace")
     if not isinstance(value, str):
@@ -88,19 +91,19 @@ def exif_camera(image: object) -> ExifCamera:
     """The camera tags of an opened ``PIL.Image.Image``."""
     exif = image.getexif()  # type: ignore[attr-defined]
     sub = exif.get_ifd(TAG_EXIF_IFD)
-    unit = _number(sub.get(TAG_FOCAL_PLANE_UNIT))
-    pixel_x = _number(sub.get(TAG_PIXEL_X_DIMENSION))
-    orientation = _number(exif.get(TAG_ORIENTATION))
+    unit = exif_number(sub.get(TAG_FOCAL_PLANE_UNIT))
+    pixel_x = exif_number(sub.get(TAG_PIXEL_X_DIMENSION))
+    orientation = exif_number(exif.get(TAG_ORIENTATION))
     return ExifCamera(
-        make=_text(exif.get(TAG_MAKE)),
-        model=_text(exif.get(TAG_MODEL)),
-        focal_length_mm=_number(sub.get(TAG_FOCAL_LENGTH)),
-        focal_length_35mm=_number(sub.get(TAG_FOCAL_35MM)),
-        focal_plane_x_resolution=_number(sub.get(TAG_FOCAL_PLANE_X_RES)),
+        make=exif_text(exif.get(TAG_MAKE)),
+        model=exif_text(exif.get(TAG_MODEL)),
+        focal_length_mm=exif_number(sub.get(TAG_FOCAL_LENGTH)),
+        focal_length_35mm=exif_number(sub.get(TAG_FOCAL_35MM)),
+        focal_plane_x_resolution=exif_number(sub.get(TAG_FOCAL_PLANE_X_RES)),
         focal_plane_unit_mm=_UNIT_MM.get(int(unit)) if unit is not None else None,
         pixel_x_dimension=int(pixel_x) if pixel_x is not None and pixel_x > 0 else None,
         orientation=int(orientation) if orientation is not None else None,
-        datetime_original=_text(sub.get(TAG_DATETIME_ORIGINAL)),
+        datetime_original=exif_text(sub.get(TAG_DATETIME_ORIGINAL)),
     )
 
 

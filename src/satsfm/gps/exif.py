@@ -10,12 +10,15 @@ with a note saying why.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
-import numpy as np
+from PIL import Image
 from PIL.TiffImagePlugin import IFDRational
+
+from satsfm.camera.exif import exif_number, exif_text
 
 TAG_GPS_IFD = 0x8825
 GPS_VERSION, LAT_REF, LAT, LON_REF, LON, ALT_REF, ALT = 0, 1, 2, 3, 4, 5, 6
@@ -37,20 +40,10 @@ class GpsFix:
     """``GPSImgDirection`` when it is a true heading, clockwise from north."""
 
 
-def _float(value: object) -> float | None:
-    """A number from what Pillow reads (an ``IFDRational``, an int or a float); None when unreadable or
-    not finite (a rational of denominator 0 reads as NaN)."""
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError, ZeroDivisionError):
-        return None
-    return number if np.isfinite(number) else None
-
-
 def _degrees(value: object) -> float | None:
     """Degrees from one to three rationals (degrees, minutes, seconds)."""
     parts = value if isinstance(value, Sequence) and not isinstance(value, (str, bytes)) else (value,)
-    values = [_float(v) for v in parts]
+    values = [exif_number(v) for v in parts]
     numbers = [v for v in values if v is not None and v >= 0]
     if not 1 <= len(values) <= 3 or len(numbers) != len(values):
         return None
@@ -58,9 +51,7 @@ def _degrees(value: object) -> float | None:
 
 
 def _ref(value: object) -> str:
-    if isinstance(value, bytes):
-        value = value.decode("ascii", "replace")
-    return value.strip("\x00 ").upper() if isinstance(value, str) else ""
+    return (exif_text(value) or "").upper()
 
 
 def read_gps(image: object) -> tuple[GpsFix | None, str]:
@@ -78,12 +69,12 @@ def read_gps(image: object) -> tuple[GpsFix | None, str]:
         return None, f"EXIF GPS position {lat:.6f}, {lon:.6f} is not on the globe"
     if lat == 0.0 and lon == 0.0:
         return None, "EXIF GPS position is exactly 0, 0 (an unset receiver)"
-    alt = _float(gps.get(ALT))
+    alt = exif_number(gps.get(ALT))
     if alt is not None and gps.get(ALT_REF) in (1, b"\x01"):  # below sea level
         alt = -alt
-    h_error = _float(gps.get(H_POSITIONING_ERROR))
-    dop = _float(gps.get(DOP))
-    direction = _float(gps.get(DIRECTION))
+    h_error = exif_number(gps.get(H_POSITIONING_ERROR))
+    dop = exif_number(gps.get(DOP))
+    direction = exif_number(gps.get(DIRECTION))
     direction_ref = _ref(gps.get(DIRECTION_REF))
     heading = None
     note = "EXIF GPS"
@@ -122,6 +113,15 @@ def gps_ifd(fix: GpsFix) -> dict[int, object]:
     if fix.heading_deg is not None:
         ifd[DIRECTION_REF], ifd[DIRECTION] = "T", _rational(fix.heading_deg % 360.0, 100)
     return ifd
+
+
+def with_fix(jpeg: bytes, fix: GpsFix) -> bytes:
+    """A JPEG file's bytes with its EXIF GPS IFD replaced by ``fix`` (its other tags and its image data
+    untouched)."""
+    with Image.open(io.BytesIO(jpeg)) as image:
+        exif = image.getexif()
+    exif.get_ifd(TAG_GPS_IFD).update(gps_ifd(fix))
+    return replace_exif(jpeg, exif.tobytes())
 
 
 def replace_exif(jpeg: bytes, exif: bytes) -> bytes:
