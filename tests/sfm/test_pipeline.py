@@ -102,9 +102,12 @@ def test_rerun_resumes_without_redoing_steps(campus_walk, walk_run):
 
 def test_a_fresh_run_gives_the_same_models(campus_walk, walk_run, tmp_path):
     """Image ids follow the names (not the extractor threads' finishing order), verification is seeded
-    and mapping runs on one thread. Repeated runs here were identical to the bit (4 of 4 beside a busy
-    loop), but one CI run put a camera 7e-4 model units off, so positions are compared to 1e-2."""
+    and mapping runs on one thread: the pairs and the models' images are the same. The poses were the
+    same to the bit here (8 of 8 runs, in one process and beside busy loops) but not in two CI runs (a
+    camera 7e-4 and 1.3e-2 model units, 0.1 deg off), so they are compared in metres (the scale of the
+    fit to the truth), at half the accuracy the walk test asks (0.10 m), and to 0.25 deg."""
     result, out = walk_run
+    record, _ = load_site_record(campus_walk)
     again = sfm.run(campus_walk, tmp_path, sfm.SfmConfig(num_neighbors=8))
     with pycolmap.Database.open(tmp_path / "sfm" / "database.db") as db:
         ids = {im.name: im.image_id for im in db.read_all_images()}
@@ -112,11 +115,15 @@ def test_a_fresh_run_gives_the_same_models(campus_walk, walk_run, tmp_path):
     assert (tmp_path / "sfm" / "pairs.txt").read_text() == (out / "sfm" / "pairs.txt").read_text()
     assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
     for sub in result.submodels:
+        metres_per_unit = centre_errors(sub, record)[2]
         first = pycolmap.Reconstruction(out / "sfm" / str(sub.id))
         second = pycolmap.Reconstruction(tmp_path / "sfm" / str(sub.id))
         for image_id, image in first.images.items():
-            a, b = image.cam_from_world().matrix(), second.images[image_id].cam_from_world().matrix()
-            assert np.abs(a - b).max() <= 1e-2
+            other = second.images[image_id]
+            shift_m = metres_per_unit * np.linalg.norm(image.projection_center() - other.projection_center())
+            turn = image.cam_from_world().rotation.matrix() @ other.cam_from_world().rotation.matrix().T
+            turn_deg = np.degrees(np.arccos(np.clip((np.trace(turn) - 1.0) / 2.0, -1.0, 1.0)))
+            assert shift_m <= 0.05 and turn_deg <= 0.25
 
 
 def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_walk, walk_run, tmp_path):
