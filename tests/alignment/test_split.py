@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from satsfm.alignment.split import AlignConfig, align_with_splits
+from satsfm.alignment.split import AlignConfig, Covisibility, align_with_splits
 from satsfm.consensus.kde import ConsensusConfig, Hypotheses
 from satsfm.geo.angles import wrap_deg
 from satsfm.geo.similarity import Similarity
@@ -85,3 +85,35 @@ def test_a_split_part_that_agrees_only_at_another_scale_keeps_its_parents_simila
         assert parts[1].inherited == inherited
         if inherited:
             assert parts[1].similarity is parts[0].similarity and "not the parent's" in parts[1].reason
+
+
+def test_a_split_part_at_another_scale_that_is_a_region_of_its_own_gets_its_own_similarity():
+    """The same outliers, at a third of the submodel's scale: a region of the reconstruction of its own
+    (a piece glued on by look-alikes, or drifted) gets its own similarity; images whose points the rest
+    observe too (interleaved with it) keep their parent's."""
+    rng = np.random.default_rng(2)
+    q, yaw = _scene(rng, 50, (0.0, 0.0))
+    odd = np.arange(38, 50)
+    elsewhere = Similarity.from_yaw(TRUTH.scale / 3, TRUTH.yaw_deg, np.array([-120.0, 90.0]))
+    true_p = TRUTH.apply(q)
+    true_p[odd] = elsewhere.apply(q[odd])
+    true_h = TRUTH.heading_deg(yaw)
+    en = true_p[:, None, :] + rng.normal(0, 1.0, (50, 1, 2))
+    hd = true_h[:, None] + rng.normal(0, 2.0, (50, 1))
+    # the rest observe points 0-299; each outlier 0-199 and points of their region's own, in windows that
+    # overlap from image to image (tracks of several images)
+    for n_own, inherited in ((150, False), (10, True)):
+        observed = [frozenset(range(300))] * 38
+        observed += [frozenset(range(200)) | frozenset(range(1000 + 2 * k, 1000 + 2 * k + n_own)) for k in range(12)]
+        cov = Covisibility(tuple(observed))
+        assert cov.shared_fraction(odd) == pytest.approx(200 / (200 + 22 + n_own))  # 0.54 and 0.86
+        parts = align_with_splits(q, yaw, Hypotheses(en, wrap_deg(hd)), covisibility=cov)
+        assert [p.path for p in parts] == ["0", "0.1"] and set(parts[1].images) == set(odd)
+        assert parts[1].inherited == inherited
+        if inherited:
+            assert parts[1].similarity is parts[0].similarity and "of its points seen by the rest" in parts[1].reason
+        else:
+            # a piece 2.4 units long with 1 m noise pins its scale loosely (0.12 here), its place well
+            assert parts[1].similarity is not parts[0].similarity and not parts[1].outlier.any()
+            placed = parts[1].similarity.apply(q[odd])
+            assert np.linalg.norm(placed - true_p[odd], axis=1).max() <= 2.0

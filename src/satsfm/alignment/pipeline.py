@@ -25,7 +25,7 @@ import pycolmap
 from satsfm.alignment.baseline import baseline_poses
 from satsfm.alignment.merge import PlacedPart
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
-from satsfm.alignment.split import AlignConfig, align_with_splits
+from satsfm.alignment.split import AlignConfig, Covisibility, align_with_splits
 from satsfm.alignment.writers import cameras_geojson, write_merged_model, write_submission
 from satsfm.crossview.hypotheses import read_hypotheses
 from satsfm.errors import SatsfmError
@@ -33,6 +33,13 @@ from satsfm.io.jsonfile import write_json
 from satsfm.sfm.submodel import has_trusted_up, read_submodels
 
 log = logging.getLogger(__name__)
+
+
+def covisibility(rec: pycolmap.Reconstruction, names: list[str]) -> Covisibility:
+    """The ids of the 3D points each image ``names`` observes in ``rec``."""
+    by_name = {image.name: image for image in rec.images.values()}
+    return Covisibility(tuple(frozenset(p.point3D_id for p in by_name[name].points2D if p.has_point3D())
+                              for name in names))  # fmt: skip
 
 
 def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, ImagePose]:
@@ -61,7 +68,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
         # not carried with the part that aligned.
         parts = align_with_splits(q, yaw, hypothesis_arrays(hyps, stems), conf, path=str(sub.id),
-                                  carry_outliers=has_trusted_up(sub))  # fmt: skip
+                                  carry_outliers=has_trusted_up(sub),
+                                  covisibility=covisibility(recs[sub.id], sub.names))  # fmt: skip
         head = parts[0]
         consensus_records.append({"submodel": sub.id, "num_images": len(stems), "confidence": head.confidence,
                                   "reliable": head.reason == "ok", "reason": head.reason})  # fmt: skip

@@ -6,10 +6,13 @@ uncertainty ``u``: ``max(15 m, sigma_reach * u)``) of where the similarity puts 
 agrees (a position-only one agrees with any). When at least ``min_outliers_to_split`` (3) images are
 outliers, the submodel may hold two sub-scenes wrongly glued together (doppelgangers): its outliers
 become a new part, keeping their SfM poses, aligned recursively. A part whose own consensus is
-reliable, at its parent's scale (a piece of the same reconstruction), gets its own similarity;
-otherwise its images stay with their parent's similarity, flagged as outliers, unless the submodel's
-levelled geometry is not to be carried (``carry_outliers`` off: its up is not trusted, a bent model),
-when they get none. A glued submodel
+reliable gets its own similarity when it is at its parent's scale (a piece of the same reconstruction)
+or when it is a region of the reconstruction of its own, most of the 3D points its images observe
+unseen by the submodel's other images (a piece glued on by look-alikes, or drifted, at a scale of its
+own); otherwise its images stay with their parent's similarity, flagged as outliers (images among the
+rest, their points seen by it: SfM ties them to it, and their hypotheses agree on a look-alike), unless
+the submodel's levelled geometry is not to be carried (``carry_outliers`` off: its up is not trusted,
+a bent model), when they get none. A glued submodel
 halves the consensus support, so one that is weak overall but coherent on enough images
 (``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. Every
 split is recorded.
@@ -45,7 +48,10 @@ class AlignConfig:
     """... and this fraction of its N (``max`` of the two) is judged on them alone (chance agreement stays
     below it)."""
     max_part_scale_ratio: float = 1.1
-    """A split-off part whose own scale differs from its parent's by more than this keeps the parent's."""
+    """A split-off part whose own scale differs from its parent's by more than this keeps the parent's ..."""
+    max_shared_point_fraction: float = 0.75
+    """... unless at most this fraction of the 3D points its images observe are observed by the submodel's
+    other images too (a region of its own)."""
     max_depth: int = 4
     """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
@@ -72,9 +78,34 @@ def _same_scale(part: Similarity, parent: Similarity, conf: AlignConfig) -> bool
     return abs(np.log(part.scale / parent.scale)) <= np.log(conf.max_part_scale_ratio)
 
 
+@dataclass(frozen=True)
+class Covisibility:
+    """Per image (a row of the submodel's arrays) the ids of the 3D points it observes, and the points that
+    the submodel's images outside these rows observe."""
+
+    observed: tuple[frozenset[int], ...]
+    outside: frozenset[int] = frozenset()
+
+    def rows(self, idx: np.ndarray) -> Covisibility:
+        """These rows only, the others' points joining ``outside``."""
+        inside = set(idx.tolist())
+        rest = (points for i, points in enumerate(self.observed) if i not in inside)
+        return Covisibility(tuple(self.observed[i] for i in idx), self.outside.union(*rest))
+
+    def shared_fraction(self, members: np.ndarray) -> float:
+        """The fraction of the 3D points that the images ``members`` observe which some other image of the
+        submodel observes too; 1.0 when they observe none."""
+        inside = set(members.tolist())
+        mine = frozenset().union(*(self.observed[i] for i in inside))
+        rest = self.outside.union(*(points for i, points in enumerate(self.observed) if i not in inside))
+        return len(mine & rest) / len(mine) if mine else 1.0
+
+
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
-                      path: str = "0", depth: int = 0, carry_outliers: bool = True) -> list[AlignedPart]:  # fmt: skip
-    """Align a levelled submodel, splitting off outliers recursively (see the module docstring)."""
+                      path: str = "0", depth: int = 0, carry_outliers: bool = True,
+                      covisibility: Covisibility | None = None) -> list[AlignedPart]:  # fmt: skip
+    """Align a levelled submodel, splitting off outliers recursively (see the module docstring); without
+    ``covisibility`` no part is a region of its own."""
     conf = conf or AlignConfig()
     images = np.arange(len(q))
     result: ConsensusResult = consensus(q, yaw_deg, hyps, conf.consensus)
@@ -98,11 +129,14 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     split = np.nonzero(outlier)[0]
     parts = [AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))]
     for part in align_with_splits(q[split], yaw_deg[split], hyps.rows(split), conf, f"{path}.1", depth + 1,
-                                  carry_outliers):  # fmt: skip
+                                  carry_outliers, covisibility and covisibility.rows(split)):  # fmt: skip
         members = split[part.images]
         reason = part.reason
         if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):
-            reason = f"scale {part.similarity.scale:.3g} is not the parent's {sim.scale:.3g}"
+            shared = covisibility.shared_fraction(members) if covisibility else 1.0
+            if shared > conf.max_shared_point_fraction:
+                reason = (f"scale {part.similarity.scale:.3g} is not the parent's {sim.scale:.3g}, "
+                          f"{shared:.0%} of its points seen by the rest")  # fmt: skip
         if part.similarity is not None and reason == "ok":
             parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", part.outlier))
         elif carry_outliers:  # not a sub-scene of its own: keep the parent's similarity, flagged
