@@ -20,9 +20,14 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     assert "Table 3" in page and "config.toml" in page and "Consensus per submodel" in page
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["eval"]["images"]["submitted"] == 10  # every image, localized or flagged
-    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}
-    # a second demo reuses the site and every finished stage
+    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_passes_s",
+                                         "align_s"}  # fmt: skip
+    passes = json.loads((tmp_path / "run" / "passes.json").read_text())
+    assert passes["kept"] in ("first", "second")
+    assert (tmp_path / "run" / "second").exists() == (passes["kept"] == "first")
+    # a second demo reuses the site and every finished stage, and the choice of pass
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0
+    assert json.loads((tmp_path / "run" / "passes.json").read_text()) == passes
     _explore_in_headless_chromium(tmp_path / "run" / "report.html", n_images=10)
 
 

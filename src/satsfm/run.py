@@ -4,7 +4,10 @@ SfM submodels, then cross-view hypotheses with each registered image's pitch and
 submodel's gravity, both into ``OUT/first/``; their top-1s go back to SfM as pose priors that prune
 doppelganger edges (``satsfm.sfm.doppelganger``) and it maps again into ``OUT/sfm/`` from the same
 matches; the cross-view stage runs again on those submodels into ``OUT/crossview/`` (copied from the
-first when pruning changed none of its inputs); then consensus and alignment and, when the site has
+first when pruning changed none of its inputs). Both passes are aligned and the one whose placements
+more cross-view evidence backs (``alignment_support``) is kept: when it is the first, its ``sfm/`` and
+``crossview/`` are copied into ``OUT/`` and the second pass's outputs move to ``OUT/second/``; the choice
+is written to ``OUT/passes.json``. Then consensus and alignment and, when the site has
 reference metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and
 plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none", or the ``gps`` backend
 alone: its fixes have no heading to prune by) a single pass runs straight into ``OUT/``; with
@@ -16,19 +19,22 @@ already finished; the last step writes ``OUT/report.html``. ``demo`` does all of
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from satsfm.alignment.pipeline import run as align_run
+from satsfm.alignment.poses import ImagePose
 from satsfm.config import DemoConfig, RunConfig
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
 from satsfm.executor import Executor
-from satsfm.io.jsonfile import write_json
+from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.settings import to_toml
 from satsfm.sfm import run as sfm_run
@@ -57,6 +63,29 @@ def priors_from_hypotheses(hyps: HypothesisSet, reach_m: float, sigma_reach: flo
     return priors
 
 
+PASS_OUTPUTS = ("sfm", "crossview", "consensus", "aligned", "submission", "export", "baseline")
+"""What one pass of ``run`` writes into its folder, up to the alignment."""
+
+
+def alignment_support(poses: dict[str, ImagePose]) -> float:
+    """How much cross-view evidence backs an alignment: the sum of the confidences of the images placed
+    where one of their own hypotheses agrees (status ``aligned``; a part's confidence is about the
+    fraction of its images backed there)."""
+    return float(sum(p.confidence for p in poses.values() if p.status == "aligned"))
+
+
+def _keep_first_pass(out_dir: Path, first: Path) -> None:
+    """Move the second pass's outputs to ``OUT/second/`` and copy the first pass's SfM and cross-view
+    results into ``OUT/``."""
+    second = out_dir / "second"
+    second.mkdir()
+    for name in PASS_OUTPUTS:
+        if (out_dir / name).exists():
+            shutil.move(out_dir / name, second / name)
+    for name in ("sfm", "crossview"):
+        shutil.copytree(first / name, out_dir / name)
+
+
 def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
         executor: Executor | None = None) -> dict:  # fmt: skip
     """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
@@ -65,9 +94,11 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     site = load_site(site_dir, require_rasters=conf.crossview.validated().satellite_backend is not None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.toml").write_text(f"# satsfm run {site.root.resolve()}\n" + to_toml(conf))
+    settings = to_toml(conf)
+    (out_dir / "config.toml").write_text(f"# satsfm run {site.root.resolve()}\n" + settings)
     reach = (conf.align.outlier_threshold_m, conf.align.consensus.sigma_reach)
     timings: dict[str, float] = {}
+    passes: dict | None = None  # which of two passes OUT/ holds
 
     if conf.priors_for_sfm:
         with timed(timings, "crossview"):
@@ -87,15 +118,33 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             hyps = crossview_run(site.root, first, conf.crossview, submodels=sfm.submodels,
                                  calibration=conf.calibration, executor=executor)  # fmt: skip
         if two_passes:
-            with timed(timings, "sfm"):
-                sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors_from_hypotheses(hyps, *reach),
-                              pairs_from_priors=False, matches_from=first, calibration=conf.calibration)  # fmt: skip
-            with timed(timings, "crossview"):
-                crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,
-                              calibration=conf.calibration, executor=executor)  # fmt: skip
+            passes_path = out_dir / "passes.json"
+            # the choice stands while the settings and the first pass's hypotheses do
+            key = hashlib.sha1(settings.encode() + (first / "crossview" / "hypotheses.json").read_bytes()).hexdigest()
+            if not passes_path.exists() or read_json_object(passes_path).get("key") != key:
+                with timed(timings, "sfm"):
+                    priors = priors_from_hypotheses(hyps, *reach)
+                    sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors, pairs_from_priors=False,
+                                  matches_from=first, calibration=conf.calibration)  # fmt: skip
+                with timed(timings, "crossview"):
+                    crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,
+                                  calibration=conf.calibration, executor=executor)  # fmt: skip
+                with timed(timings, "align_passes"):
+                    support = {"first": alignment_support(align_run(first, conf.align)),
+                               "second": alignment_support(align_run(out_dir, conf.align))}  # fmt: skip
+                kept, other = ("first", "second") if support["first"] > support["second"] else ("second", "first")
+                shutil.rmtree(out_dir / "second", ignore_errors=True)
+                if kept == "first":
+                    _keep_first_pass(out_dir, first)
+                log.info("run: kept the %s pass (support %.1f, the %s's %.1f)", kept, support[kept], other,
+                         support[other])  # fmt: skip
+                write_json(passes_path, {"kept": kept, "support": support, "key": key})
+            passes = read_json_object(passes_path)
     with timed(timings, "align"):
         align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
+    if passes is not None:
+        summary["passes"] = {k: v for k, v in passes.items() if k != "key"}
     if (scores := evaluate_if_reference(out_dir, site.root)) is not None:
         summary["eval"] = scores
     write_json(out_dir / "summary.json", summary)
