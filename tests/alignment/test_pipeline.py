@@ -137,10 +137,20 @@ def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
     assert config["crossview"]["simulated"]["outlier_rate"] == 0.3
     assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14
     # the second SfM pass started from the first's matches, pruned by its top-1s (30% outliers: some overruled)
-    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_s"}
-    first, second = (json.loads((d / "sfm" / "summary.json").read_text()) for d in (tmp_path / "first", tmp_path))
+    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_passes_s",
+                                         "align_s"}  # fmt: skip
+    passes = json.loads((tmp_path / "passes.json").read_text())
+    second_pass = tmp_path / "second" if passes["kept"] == "first" else tmp_path
+    first, second = (json.loads((d / "sfm" / "summary.json").read_text()) for d in (tmp_path / "first", second_pass))
     assert first["counts"]["verified_pairs"] == second["counts"]["verified_pairs"]
     assert second["counts"]["overruled_priors"] >= 1
+    # the pass kept is the better backed: its support, the confidences of the views aligned where one of their
+    # hypotheses agrees, is what the submission holds
+    predictions = [json.loads(f.read_text()) for f in (tmp_path / "submission" / campus_walk.name).glob("*.json")]
+    backed = sum(p["confidence"] for p in predictions if p["status"] == "aligned" + SIMULATION_LABEL)
+    assert passes["support"][passes["kept"]] == pytest.approx(backed) == max(passes["support"].values())
+    if ev["submodels"]["unreliable"] == 0:
+        assert backed > 0
 
 
 def test_satsfm_run_single_pass_maps_once(campus_walk, tmp_path):

@@ -1,5 +1,7 @@
 """The classical matcher's acceptance on the generator's default campus (slow)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -39,7 +41,9 @@ def test_the_campus_is_localized_after_the_doppelganger_pass(tmp_path, collectio
     knobs = FIRST_COLLECTION if collection == "first" else {}
     site_dir = synthesize_site(SynthConfig(scenario="campus", **knobs), tmp_path / "site")
     run(site_dir, tmp_path / "run")
-    for label, folder in (("first pass", tmp_path / "run" / "first"), ("second pass", tmp_path / "run")):
+    kept = json.loads((tmp_path / "run" / "passes.json").read_text())["kept"]
+    second_pass = tmp_path / "run" / "second" if kept == "first" else tmp_path / "run"
+    for label, folder in (("first pass", tmp_path / "run" / "first"), ("second pass", second_pass)):
         e = _errors(folder, site_dir)
         print(f"{collection} collection, {label}: top-1 within 5 m {np.mean(e[:, 0] <= 5):.2f}, best of 5 "
               f"{np.mean(e[:, 2] <= 5):.2f}, median {np.median(e[:, 0]):.2f} m / "
