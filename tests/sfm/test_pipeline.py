@@ -103,9 +103,10 @@ def test_rerun_resumes_without_redoing_steps(campus_walk, walk_run):
 def test_a_fresh_run_gives_the_same_models(campus_walk, walk_run, tmp_path):
     """Image ids follow the names (not the extractor threads' finishing order), verification is seeded
     and mapping runs on one thread: the pairs and the models' images are the same. The poses were the
-    same to the bit here (8 of 8 runs, in one process and beside busy loops) but not in two CI runs (a
-    camera 7e-4 and 1.3e-2 model units, 0.1 deg off), so they are compared in metres (the scale of the
-    fit to the truth), at half the accuracy the walk test asks (0.10 m), and to 0.25 deg."""
+    same to the bit here (8 of 8 runs, in one process and beside busy loops) but not in two CI runs (an
+    entry of a camera's pose 7e-4 and 1.3e-2 off; in the second its centre 0.4e-2 model units, about
+    0.8 cm, and its rotation 0.11 deg), so they are compared in metres (the scale of the fit to the
+    truth), at half the accuracy the walk test asks (0.10 m), and to 0.25 deg."""
     result, out = walk_run
     record, _ = load_site_record(campus_walk)
     again = sfm.run(campus_walk, tmp_path, sfm.SfmConfig(num_neighbors=8))
