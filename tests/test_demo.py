@@ -20,7 +20,7 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     assert "Table 3" in page and "config.toml" in page and "Consensus per submodel" in page
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["eval"]["images"]["submitted"] == 10  # every image, localized or flagged
-    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_passes_s",
+    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "first_align_s",
                                          "align_s"}  # fmt: skip
     passes = json.loads((tmp_path / "run" / "passes.json").read_text())
     assert passes["kept"] in ("first", "second")

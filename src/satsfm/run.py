@@ -4,12 +4,12 @@ SfM submodels, then cross-view hypotheses with each registered image's pitch and
 submodel's gravity, both into ``OUT/first/``; their top-1s go back to SfM as pose priors that prune
 doppelganger edges (``satsfm.sfm.doppelganger``) and it maps again into ``OUT/sfm/`` from the same
 matches; the cross-view stage runs again on those submodels into ``OUT/crossview/`` (copied from the
-first when pruning changed none of its inputs). Both passes are aligned and the one whose placements
-more cross-view evidence backs (``alignment_support``) is kept: when it is the first, its ``sfm/`` and
-``crossview/`` are copied into ``OUT/`` and the second pass's outputs move to ``OUT/second/``; the choice
-is written to ``OUT/passes.json``. Then consensus and alignment and, when the site has
-reference metadata, the evaluation (``satsfm.evaluation.summaries``: the paper's variants, tables and
-plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none", or the ``gps`` backend
+first when pruning changed none of its inputs). Both passes are aligned (consensus and alignment) and
+the one whose placements more cross-view evidence backs (``alignment_support``) is kept: when it is the
+first, its outputs are copied into ``OUT/`` and the second pass's move to ``OUT/second/``; the choice is
+written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``.
+Then, when the site has reference metadata, the evaluation (``satsfm.evaluation.summaries``: the
+paper's variants, tables and plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none", or the ``gps`` backend
 alone: its fixes have no heading to prune by) a single pass runs straight into ``OUT/``; with
 ``priors_for_sfm`` the cross-view stage runs first, without SfM, and its hypotheses are SfM's priors for
 pairs and pruning.
@@ -75,14 +75,14 @@ def alignment_support(poses: dict[str, ImagePose]) -> float:
 
 
 def _keep_first_pass(out_dir: Path, first: Path) -> None:
-    """Move the second pass's outputs to ``OUT/second/`` and copy the first pass's SfM and cross-view
-    results into ``OUT/``."""
+    """Move the second pass's outputs to ``OUT/second/`` and copy the first pass's (``PASS_OUTPUTS``,
+    its alignment included) into ``OUT/``."""
     second = out_dir / "second"
     second.mkdir()
     for name in PASS_OUTPUTS:
         if (out_dir / name).exists():
             shutil.move(out_dir / name, second / name)
-    for name in ("sfm", "crossview"):
+    for name in PASS_OUTPUTS:
         shutil.copytree(first / name, out_dir / name)
 
 
@@ -99,6 +99,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     reach = (conf.align.outlier_threshold_m, conf.align.consensus.sigma_reach)
     timings: dict[str, float] = {}
     passes: dict | None = None  # which of two passes OUT/ holds
+    aligned = False  # OUT/ aligned by the choice of pass
 
     if conf.priors_for_sfm:
         with timed(timings, "crossview"):
@@ -129,9 +130,10 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                 with timed(timings, "crossview"):
                     crossview_run(site.root, out_dir, conf.crossview, submodels=sfm.submodels, reuse_from=first,
                                   calibration=conf.calibration, executor=executor)  # fmt: skip
-                with timed(timings, "align_passes"):
-                    support = {"first": alignment_support(align_run(first, conf.align)),
-                               "second": alignment_support(align_run(out_dir, conf.align))}  # fmt: skip
+                with timed(timings, "first_align"):
+                    support = {"first": alignment_support(align_run(first, conf.align))}
+                with timed(timings, "align"):
+                    support["second"] = alignment_support(align_run(out_dir, conf.align))
                 kept, other = ("first", "second") if support["first"] > support["second"] else ("second", "first")
                 shutil.rmtree(out_dir / "second", ignore_errors=True)
                 if kept == "first":
@@ -139,9 +141,11 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                 log.info("run: kept the %s pass (support %.1f, the %s's %.1f)", kept, support[kept], other,
                          support[other])  # fmt: skip
                 write_json(passes_path, {"kept": kept, "support": support, "key": key})
+                aligned = True
             passes = read_json_object(passes_path)
-    with timed(timings, "align"):
-        align_run(out_dir, conf.align)
+    if not aligned:
+        with timed(timings, "align"):
+            align_run(out_dir, conf.align)
     summary: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}}
     if passes is not None:
         summary["passes"] = {k: v for k, v in passes.items() if k != "key"}

@@ -137,7 +137,7 @@ def test_satsfm_run_chains_the_stages_and_scores(campus_walk, tmp_path, capsys):
     assert config["crossview"]["simulated"]["outlier_rate"] == 0.3
     assert len(list((tmp_path / "submission" / campus_walk.name).glob("*.json"))) == 14
     # the second SfM pass started from the first's matches, pruned by its top-1s (30% outliers: some overruled)
-    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "align_passes_s",
+    assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "first_align_s",
                                          "align_s"}  # fmt: skip
     passes = json.loads((tmp_path / "passes.json").read_text())
     second_pass = tmp_path / "second" if passes["kept"] == "first" else tmp_path
