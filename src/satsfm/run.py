@@ -9,8 +9,9 @@ the one whose placements more cross-view evidence backs (``alignment_support``) 
 first, its outputs are copied into ``OUT/`` and the second pass's move to ``OUT/second/``; the choice is
 written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``.
 Then, when the site has reference metadata, the evaluation (``satsfm.evaluation.summaries``: the
-paper's variants, tables and plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger`` "none", or the ``gps`` backend
-alone: its fixes have no heading to prune by) a single pass runs straight into ``OUT/``; with
+paper's variants, tables and plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger``
+"none", or the ``gps`` backend alone: its fixes have no heading to prune by) a single pass runs
+straight into ``OUT/``; with
 ``priors_for_sfm`` the cross-view stage runs first, without SfM, and its hypotheses are SfM's priors for
 pairs and pruning.
 The resolved settings go to ``OUT/config.toml`` (what ``--config`` reads); each stage skips what it
