@@ -23,6 +23,10 @@ from satsfm.settings import read_toml
 from satsfm.sfm.submodel import read_submodels
 
 
+def aligned_stems(poses) -> set[str]:
+    return {s for s, p in poses.items() if p.status == "aligned"}
+
+
 @pytest.fixture(scope="module")
 def aligned_run(campus_walk, tmp_path_factory):
     out = tmp_path_factory.mktemp("align-run")
@@ -63,8 +67,14 @@ def test_outputs_are_written(aligned_run):
     assert summary["submodels"][0]["reliable"]
     alignment = json.loads((out / "aligned" / "alignment.json").read_text())
     assert alignment["parts"][0]["similarity"]["scale"] > 0
+    # the prior bundle adjustment, a prior per agreeing aligned image: the walk's cameras lie on an arc and
+    # their priors are 3 m off, so COLMAP's Sim3 to them flips the model over its length; that is undone
+    refinement = alignment["refinement"]
+    assert 8 <= refinement["num_priors"] <= len(aligned_stems(poses))
+    assert not refinement["refined"] and refinement["turned_median_deg"] > 90.0
+    assert refinement["reason"].startswith("undone: it turned the cameras by")
     merged = pycolmap.Reconstruction(out / "aligned" / "model")
-    aligned = {s for s, p in poses.items() if p.status == "aligned"}
+    aligned = aligned_stems(poses)
     assert {Path(merged.image(i).name).stem for i in merged.reg_image_ids()} == aligned
     assert merged.num_points3D() > 100 and merged.compute_mean_reprojection_error() < 1.0
     for i in merged.reg_image_ids():  # the merged cameras are where the submission says

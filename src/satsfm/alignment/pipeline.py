@@ -8,10 +8,15 @@ Writes ``OUT/consensus/summary.json``, ``OUT/aligned/alignment.json`` (parts, si
 baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust Sim3, no KDE, no splits)
 in ``OUT/baseline/submission/<site>/``.
 
+The placed parts merge into one model, bundle-adjusted with the hypotheses that agree as position
+priors (``satsfm.alignment.refine``); the images no part placed are then registered into it by their
+verified matches where they can (``satsfm.alignment.register``).
+
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
-alignment though no hypothesis agrees), ``crossview-fallback`` (not registered, its submodel is
-unreliable, or it is an outlier of a submodel whose up is not trusted: its top-1 cross-view hypothesis),
-each with a confidence in [0, 1].
+alignment though no hypothesis agrees), ``aligned-registered`` (registered into the merged model by
+absolute pose), ``crossview-fallback`` (not registered, its submodel is unreliable, or it is an outlier
+of a submodel whose up is not trusted: its top-1 cross-view hypothesis), each with a confidence in
+[0, 1].
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ import numpy as np
 import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
-from satsfm.alignment.merge import PlacedPart
+from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
+from satsfm.alignment.refine import consensus_priors, poses_in_model, refine_with_priors
+from satsfm.alignment.register import Registration, register_images
 from satsfm.alignment.split import AlignConfig, Covisibility, align_with_splits
 from satsfm.alignment.writers import cameras_geojson, write_merged_model, write_submission
 from satsfm.crossview.hypotheses import read_hypotheses
@@ -40,6 +47,17 @@ def covisibility(rec: pycolmap.Reconstruction, names: list[str]) -> Covisibility
     by_name = {image.name: image for image in rec.images.values()}
     return Covisibility(tuple(frozenset(p.point3D_id for p in by_name[name].points2D if p.has_point3D())
                               for name in names))  # fmt: skip
+
+
+def registered_pose(stem: str, reg: Registration, poses: dict[str, ImagePose]) -> ImagePose:
+    """The pose of an image registered into the merged model, its confidence that of the placed image it
+    shares the most inliers with times its inliers' fraction of the correspondences."""
+    via = max(reg.matched, key=lambda name: reg.matched[name])
+    confidence = poses[Path(via).stem].confidence * reg.num_inliers / reg.num_correspondences
+    east, north, up = (float(v) for v in reg.centre_enu_m)
+    status = (f"aligned-registered: absolute pose, {reg.num_inliers} of {reg.num_correspondences} 2D-3D matches "
+              f"through {sum(n > 0 for n in reg.matched.values())} placed image(s)")  # fmt: skip
+    return ImagePose(stem, east, north, up, reg.cam_from_enu, float(confidence), status, None, None)
 
 
 def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, ImagePose]:
@@ -96,22 +114,40 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                 reason = "submodel unreliable" if stem in registered else "not registered by SfM"
             poses[stem] = fallback_pose(stem, hyps, reason)
 
+    priors = consensus_priors(poses, hyps, conf.consensus, conf.refine)
+    merged, refinement = refine_with_priors(merge_parts(placed), priors, conf.refine)
+    poses = poses_in_model(poses, merged)
+    fallbacks = [stem for stem, pose in poses.items() if pose.status.startswith("crossview-fallback")]
+    registrations = register_images(merged, out_dir / "sfm" / "database.db", fallbacks, conf.register)
+    poses |= {stem: registered_pose(stem, reg, poses) for stem, reg in registrations.items()}
+
     site = hyps.site
     write_json(out_dir / "consensus" / "summary.json", {"submodels": consensus_records})
     splits = [p for p in part_records if "." in p["part"]]
     settings = {"outlier_threshold_m": conf.outlier_threshold_m, "min_outliers_to_split": conf.min_outliers_to_split}
+    registration = {
+        "candidates": sorted(fallbacks),
+        "registered": {stem: reg.record() for stem, reg in sorted(registrations.items())},
+    }
     write_json(out_dir / "aligned" / "alignment.json", {"simulation": hyps.simulation, "config": settings,
-                                                        "parts": part_records, "splits": splits})  # fmt: skip
+                                                        "parts": part_records, "splits": splits,
+                                                        "refinement": refinement,
+                                                        "registration": registration})  # fmt: skip
     write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", cameras_geojson(poses, hyps))
-    merged_images = write_merged_model(out_dir, placed, hyps)
+    merged_images = write_merged_model(out_dir, merged, hyps)
     baseline = baseline_poses(submodels, recs, hyps, conf.outlier_threshold_m)
     for stem in hyps.images:
         baseline.setdefault(stem, fallback_pose(stem, hyps, "baseline could not align it"))
     write_submission(out_dir / "baseline" / "submission" / site, baseline, hyps)
-    counts = {s: sum(p.status.startswith(s) for p in poses.values()) for s in ("aligned", "crossview-fallback")}
-    log.info("align: %d images: %d aligned, %d cross-view fallback; %d submodel(s), %d unreliable, %d split(s); "
-             "merged model %d images -> %s", len(poses), counts["aligned"], counts["crossview-fallback"],
-             len(submodels), sum(not r["reliable"] for r in consensus_records), len(splits), merged_images,
+    counts = {s: sum(p.status.startswith(s) for p in poses.values())
+              for s in ("aligned", "aligned-registered", "crossview-fallback")}  # fmt: skip
+    refined = (f"refined with {refinement['num_priors']} position priors, cameras moved "
+               f"{refinement['moved_median_m']:.2f} m in the median" if refinement["refined"]
+               else f"not refined ({refinement['reason']})")  # fmt: skip
+    log.info("align: %d images: %d aligned (%d registered by matches), %d cross-view fallback; %d submodel(s), "
+             "%d unreliable, %d split(s); merged model %d images, %s -> %s", len(poses), counts["aligned"],
+             counts["aligned-registered"], counts["crossview-fallback"],
+             len(submodels), sum(not r["reliable"] for r in consensus_records), len(splits), merged_images, refined,
              out_dir / "submission" / site)  # fmt: skip
     return poses

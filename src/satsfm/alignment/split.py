@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from satsfm.alignment.refine import RefineConfig
+from satsfm.alignment.register import RegisterConfig
 from satsfm.consensus.kde import (
     ConsensusConfig,
     ConsensusResult,
@@ -55,6 +57,10 @@ class AlignConfig:
     max_depth: int = 4
     """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    """The merged model's bundle adjustment with the consensus positions as priors."""
+    register: RegisterConfig = field(default_factory=RegisterConfig)
+    """Registration of the images no part placed into the merged model by their matches."""
 
 
 @dataclass(frozen=True)

@@ -3,10 +3,10 @@ GeoJSON, the merged ENU model with its origin and its points as PLY."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 
-from satsfm.alignment.merge import PlacedPart, merge_parts
+import pycolmap
+
 from satsfm.alignment.poses import ImagePose
 from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
@@ -37,10 +37,9 @@ def cameras_geojson(poses: dict[str, ImagePose], hyps: HypothesisSet) -> dict:
     return {"type": "FeatureCollection", "features": features}
 
 
-def write_merged_model(out_dir: Path, placed: Sequence[PlacedPart], hyps: HypothesisSet) -> int:
-    """``out_dir/aligned/model/`` (one COLMAP model of every placed part in ENU metres),
+def write_merged_model(out_dir: Path, merged: pycolmap.Reconstruction, hyps: HypothesisSet) -> int:
+    """``out_dir/aligned/model/`` (the merged model of every placed part, ENU metres),
     ``out_dir/aligned/origin.json`` and ``out_dir/export/points.ply``; returns its number of images."""
-    merged = merge_parts(placed)
     model_dir = out_dir / "aligned" / "model"
     model_dir.mkdir(parents=True, exist_ok=True)
     merged.write(model_dir)

@@ -3,7 +3,8 @@
 Variants (PIPELINE section 7), every error in the challenge metric's frame:
 
 - ``ours``: each image's top-1 cross-view hypothesis (``OUT/crossview/submission``);
-- ``robust``: the consensus-implied pose where the image is in an aligned part, else its top-1;
+- ``robust``: the consensus-implied pose where the image is in an aligned part (or registered into the
+  merged model by its matches: status ``aligned-*``), else its top-1;
 - ``faildet``: ``robust`` restricted to images in reliable parts that agree with them (status ``aligned``);
 - ``sfm_all``: the aligned SfM pose of every image in an aligned part; ``sfm_valid``: the same on the
   *valid* images, those whose top-1 lies within the run's outlier threshold of their aligned pose (and
