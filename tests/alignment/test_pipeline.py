@@ -11,6 +11,8 @@ import pytest
 
 from satsfm import sfm
 from satsfm.alignment.pipeline import run
+from satsfm.alignment.refine import RefineConfig
+from satsfm.alignment.split import AlignConfig
 from satsfm.cli import main
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import read_hypotheses, write_hypotheses
@@ -67,12 +69,9 @@ def test_outputs_are_written(aligned_run):
     assert summary["submodels"][0]["reliable"]
     alignment = json.loads((out / "aligned" / "alignment.json").read_text())
     assert alignment["parts"][0]["similarity"]["scale"] > 0
-    # the prior bundle adjustment, a prior per agreeing aligned image: the walk's cameras lie on an arc and
-    # their priors are 3 m off, so COLMAP's Sim3 to them flips the model over its length; that is undone
-    refinement = alignment["refinement"]
+    refinement = alignment["refinement"]  # the prior bundle adjustment: off by default, its priors counted
+    assert refinement == {"refined": False, "num_priors": refinement["num_priors"], "reason": "switched off"}
     assert 8 <= refinement["num_priors"] <= len(aligned_stems(poses))
-    assert not refinement["refined"] and refinement["turned_median_deg"] > 90.0
-    assert refinement["reason"].startswith("undone: it turned the cameras by")
     merged = pycolmap.Reconstruction(out / "aligned" / "model")
     aligned = aligned_stems(poses)
     assert {Path(merged.image(i).name).stem for i in merged.reg_image_ids()} == aligned
@@ -81,6 +80,21 @@ def test_outputs_are_written(aligned_run):
         pose = poses[Path(merged.image(i).name).stem]
         assert np.allclose(merged.image(i).projection_center(), [pose.east_m, pose.north_m, pose.up_m], atol=1e-6)
     assert (out / "export" / "points.ply").stat().st_size > 1000
+
+
+def test_a_prior_bundle_adjustment_that_flips_the_walk_is_undone(aligned_run, tmp_path):
+    """The refinement switched on: the walk's cameras lie on an arc and their priors are 3 m off, so
+    COLMAP's Sim3 to them flips the model over its length; that is undone, the submission as aligned."""
+    out, poses = aligned_run
+    shutil.copytree(out / "sfm", tmp_path / "sfm")
+    shutil.copytree(out / "crossview", tmp_path / "crossview")
+    refined_poses = run(tmp_path, AlignConfig(refine=RefineConfig(enabled=True)))
+    refinement = json.loads((tmp_path / "aligned" / "alignment.json").read_text())["refinement"]
+    print(f"\n{refinement}")
+    assert not refinement["refined"] and refinement["turned_median_deg"] > 90.0
+    assert refinement["reason"].startswith("undone: it turned the cameras by")
+    for stem, pose in poses.items():
+        assert np.allclose([pose.east_m, pose.north_m], [refined_poses[stem].east_m, refined_poses[stem].north_m])
 
 
 def test_outliers_of_a_submodel_with_an_untrusted_up_are_not_carried(aligned_run, tmp_path):

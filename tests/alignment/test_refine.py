@@ -7,6 +7,8 @@ from satsfm.alignment.refine import PositionPrior, RefineConfig, refine_with_pri
 from satsfm.geo.similarity import Similarity
 from satsfm.sfm.submodel import read_submodels
 
+ON = RefineConfig(enabled=True)
+
 
 def _enu_model(walk_run) -> pycolmap.Reconstruction:
     """The campus walk's largest submodel in a stand-in ENU frame: scaled by 2.5, turned by 30 deg."""
@@ -32,7 +34,7 @@ def test_the_prior_bundle_adjustment_moves_an_offset_model_back(walk_run):
     turn[:2, :2] = Similarity.from_yaw(1.0, 2.0, np.zeros(2)).rotation
     rec.transform(pycolmap.Sim3d(1.0, pycolmap.Rotation3d(turn), np.array([3.0, -2.0, 0.0])))
     offset_m = [np.linalg.norm(c - truth[name]) for name, c in _centres(rec).items()]
-    rec, record = refine_with_priors(rec, priors, RefineConfig())
+    rec, record = refine_with_priors(rec, priors, ON)
     error_m = [np.linalg.norm(c - truth[name]) for name, c in _centres(rec).items()]
     print(f"\n{len(priors)} priors: offset {min(offset_m):.2f}-{max(offset_m):.2f} m, after the bundle adjustment "
           f"at most {max(error_m):.3f} m off; {record}")  # fmt: skip
@@ -50,12 +52,12 @@ def test_one_far_prior_pulls_little_and_too_few_leave_the_model_as_it_is(walk_ru
     priors = {name.rsplit(".", 1)[0]: PositionPrior(*c, sigma_m=1.0) for name, c in truth.items()}
     far = sorted(priors)[len(priors) // 2]
     priors[far] = PositionPrior(priors[far].east_m + 30.0, priors[far].north_m, priors[far].up_m, sigma_m=1.0)
-    refined, record = refine_with_priors(rec, priors, RefineConfig())
+    refined, record = refine_with_priors(rec, priors, ON)
     assert record["refined"]
     error_m = {name.rsplit(".", 1)[0]: float(np.linalg.norm(c - truth[name])) for name, c in _centres(refined).items()}
     print(f"\nthe camera with the far prior moved {error_m[far]:.3f} m, the others at most "
           f"{max(v for k, v in error_m.items() if k != far):.3f} m")  # fmt: skip
     assert error_m[far] < 0.5 and max(error_m.values()) < 0.5
     two = dict(sorted(priors.items())[:2])
-    same, record = refine_with_priors(rec, two, RefineConfig())
+    same, record = refine_with_priors(rec, two, ON)
     assert same is rec and not record["refined"] and record["reason"] == "2 prior(s) < 3"

@@ -9,8 +9,8 @@ baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust Sim
 in ``OUT/baseline/submission/<site>/``.
 
 The placed parts merge into one model, bundle-adjusted with the hypotheses that agree as position
-priors (``satsfm.alignment.refine``); the images no part placed are then registered into it by their
-verified matches where they can (``satsfm.alignment.register``).
+priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part placed are then
+registered into it by their verified matches where they can (``satsfm.alignment.register``).
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
 alignment though no hypothesis agrees), ``aligned-registered`` (registered into the merged model by

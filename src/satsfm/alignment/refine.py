@@ -41,8 +41,9 @@ if TYPE_CHECKING:
 class RefineConfig:
     """The prior bundle adjustment of the merged model (module docstring)."""
 
-    enabled: bool = True
-    """Off: the merged model and the submission keep the parts' similarities as they are."""
+    enabled: bool = False
+    """Off (the default: it did not do better than the consensus's similarities, docs/experiments.md): the
+    merged model and the submission keep the parts' similarities as they are."""
     crossview_sigma_m: float = 1.0
     """1-sigma horizontal uncertainty of a hypothesis that states none (a cross-view one), m."""
     height_sigma_m: float = 1.0
