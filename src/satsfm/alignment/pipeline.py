@@ -52,7 +52,7 @@ def covisibility(rec: pycolmap.Reconstruction, names: list[str]) -> Covisibility
 def registered_pose(stem: str, reg: Registration, poses: dict[str, ImagePose]) -> ImagePose:
     """The pose of an image registered into the merged model, its confidence that of the placed image it
     shares the most inliers with times its inliers' fraction of the correspondences."""
-    via = max(reg.matched, key=lambda name: reg.matched[name])
+    via = max(reg.matched, key=reg.matched.__getitem__)
     confidence = poses[Path(via).stem].confidence * reg.num_inliers / reg.num_correspondences
     east, north, up = (float(v) for v in reg.centre_enu_m)
     status = (f"aligned-registered: absolute pose, {reg.num_inliers} of {reg.num_correspondences} 2D-3D matches "
@@ -116,7 +116,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
 
     priors = consensus_priors(poses, hyps, conf.consensus, conf.refine)
     merged, refinement = refine_with_priors(merge_parts(placed), priors, conf.refine)
-    poses = poses_in_model(poses, merged)
+    if refinement["refined"]:
+        poses = poses_in_model(poses, merged)
     fallbacks = [stem for stem, pose in poses.items() if pose.status.startswith("crossview-fallback")]
     registrations = register_images(merged, out_dir / "sfm" / "database.db", fallbacks, conf.register)
     poses |= {stem: registered_pose(stem, reg, poses) for stem, reg in registrations.items()}

@@ -11,15 +11,18 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pycolmap
 
 from satsfm.alignment.merge import PlacedPart
-from satsfm.alignment.split import AlignedPart
 from satsfm.consensus.kde import Hypotheses
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.sfm.submodel import Submodel
+
+if TYPE_CHECKING:
+    from satsfm.alignment.split import AlignedPart
 
 CAMERA_HEIGHT_M = 1.6
 

@@ -23,18 +23,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pycolmap
 
-from satsfm.consensus.kde import ConsensusConfig
-from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
-from satsfm.geo.angles import wrap_deg
+from satsfm.alignment.poses import ImagePose, hypothesis_arrays
+from satsfm.consensus.kde import ConsensusConfig, nearest_within, residuals_at_m
+from satsfm.crossview.hypotheses import HypothesisSet
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
-
-if TYPE_CHECKING:
-    from satsfm.alignment.poses import ImagePose
 
 
 @dataclass(frozen=True)
@@ -72,27 +68,24 @@ class PositionPrior:
 
 def consensus_priors(poses: Mapping[str, ImagePose], hyps: HypothesisSet, consensus: ConsensusConfig,
                      conf: RefineConfig) -> dict[str, PositionPrior]:  # fmt: skip
-    """Per ``aligned`` image, the position of its hypothesis nearest where it is placed among those that
-    agree (module docstring), at the placed height; images without one get none."""
+    """Per ``aligned`` image, the position of its hypothesis nearest where it is placed (relative to its
+    reach) among those that agree as in the consensus (within reach, heading within three rotation
+    bandwidths), at the placed height; images without one get none."""
+    stems = sorted(stem for stem, pose in poses.items() if pose.status == "aligned" and stem in hyps.images)
+    if not stems:
+        return {}
+    arrays = hypothesis_arrays(hyps, stems)
+    placed = [poses[stem] for stem in stems]
+    east_north_m = np.array([(pose.east_m, pose.north_m) for pose in placed])
+    heading_deg = np.array([heading_pitch_roll_from_cam_from_enu(pose.cam_from_enu)[0] for pose in placed])
+    residual_m = residuals_at_m(east_north_m, heading_deg, arrays, 3 * consensus.rotation_bandwidth_deg)
+    chosen = nearest_within(residual_m, arrays.reach_m(consensus.inlier_delta_m, consensus))
     priors: dict[str, PositionPrior] = {}
-    for stem, pose in poses.items():
-        if pose.status != "aligned" or stem not in hyps.images:
-            continue
-        heading = heading_pitch_roll_from_cam_from_enu(pose.cam_from_enu)[0]
-        max_turn_deg = 3 * consensus.rotation_bandwidth_deg
-        best: tuple[float, PositionPrior] | None = None
-        for h in hyps.images[stem].hypotheses:
-            if h.backend == FALLBACK_BACKEND:
-                continue
-            if h.heading_deg is not None and abs(wrap_deg(h.heading_deg - heading)) > max_turn_deg:
-                continue
-            distance_m = float(np.hypot(h.east_m - pose.east_m, h.north_m - pose.north_m))
-            reach_m = max(consensus.inlier_delta_m, consensus.sigma_reach * h.sigma_m)
-            if distance_m <= reach_m and (best is None or distance_m / reach_m < best[0]):
-                sigma_m = h.sigma_m if h.sigma_m > 0 else conf.crossview_sigma_m
-                best = (distance_m / reach_m, PositionPrior(h.east_m, h.north_m, pose.up_m, sigma_m))
-        if best is not None:
-            priors[stem] = best[1]
+    for i in np.nonzero(chosen >= 0)[0]:
+        east, north = arrays.east_north_m[i, chosen[i]]
+        stated_m = float(arrays.sigma[i, chosen[i]])
+        priors[stems[i]] = PositionPrior(float(east), float(north), placed[i].up_m,
+                                         stated_m if stated_m > 0 else conf.crossview_sigma_m)  # fmt: skip
     return priors
 
 
@@ -147,13 +140,10 @@ def refine_with_priors(rec: pycolmap.Reconstruction, priors: Mapping[str, Positi
 
 def _change(before: pycolmap.Reconstruction, after: pycolmap.Reconstruction) -> tuple[np.ndarray, np.ndarray]:
     """Per registered image, how far its camera centre moved (m) and its rotation turned (deg)."""
-    moved_m, turned_deg = [], []
-    for image_id in before.reg_image_ids():
-        a, b = before.image(image_id), after.image(image_id)
-        moved_m.append(np.linalg.norm(b.projection_center() - a.projection_center()))
-        delta = b.cam_from_world().rotation.matrix() @ a.cam_from_world().rotation.matrix().T
-        turned_deg.append(np.degrees(np.arccos(np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0))))
-    return np.array(moved_m), np.array(turned_deg)
+    pairs = [(before.image(i), after.image(i)) for i in before.reg_image_ids()]
+    moved_m = [np.linalg.norm(b.projection_center() - a.projection_center()) for a, b in pairs]
+    turned_rad = [b.cam_from_world().rotation.angle_to(a.cam_from_world().rotation) for a, b in pairs]
+    return np.array(moved_m), np.degrees(turned_rad)
 
 
 def poses_in_model(poses: Mapping[str, ImagePose], rec: pycolmap.Reconstruction) -> dict[str, ImagePose]:

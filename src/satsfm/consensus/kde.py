@@ -128,15 +128,21 @@ class ConsensusResult:
         return self.inlier_hypothesis >= 0
 
 
-def hypothesis_residuals_m(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
-                           max_turn_deg: float) -> np.ndarray:  # fmt: skip
-    """``(N, K)``: how far hypothesis k of image i lies from where ``sim`` puts the image; inf where the
-    hypothesis is missing or its heading is more than ``max_turn_deg`` off the one ``sim`` gives (a
-    position-only hypothesis agrees with any heading)."""
-    dist = np.linalg.norm(hyps.east_north_m - sim.apply(q)[:, None, :], axis=-1)
-    turn = np.abs(wrap_deg(hyps.heading_deg - sim.heading_deg(yaw_deg)[:, None]))
+def residuals_at_m(east_north_m: np.ndarray, heading_deg: np.ndarray, hyps: Hypotheses,
+                   max_turn_deg: float) -> np.ndarray:  # fmt: skip
+    """``(N, K)``: how far hypothesis k of image i lies from the image placed at ``east_north_m[i]``
+    (``(N, 2)``, ENU m) with heading ``heading_deg[i]``; inf where the hypothesis is missing or its
+    heading is more than ``max_turn_deg`` off (a position-only hypothesis agrees with any heading)."""
+    dist = np.linalg.norm(hyps.east_north_m - np.asarray(east_north_m, float)[:, None, :], axis=-1)
+    turn = np.abs(wrap_deg(hyps.heading_deg - np.asarray(heading_deg, float)[:, None]))
     agrees = np.isnan(hyps.heading_deg) | (turn <= max_turn_deg)
     return np.where(np.isfinite(dist) & agrees, dist, np.inf)
+
+
+def hypothesis_residuals_m(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
+                           max_turn_deg: float) -> np.ndarray:  # fmt: skip
+    """``residuals_at_m`` where ``sim`` puts the images (levelled centres ``q``, yaws ``yaw_deg``)."""
+    return residuals_at_m(sim.apply(q), sim.heading_deg(yaw_deg), hyps, max_turn_deg)
 
 
 def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
@@ -298,7 +304,7 @@ def _refit(q: np.ndarray, p: np.ndarray, phi_deg: np.ndarray, weights: np.ndarra
     return Similarity.from_yaw(fit.scale, yaw, mean_p - rotated.apply(mean_q))
 
 
-def _nearest_within(dist: np.ndarray, reach: np.ndarray) -> np.ndarray:
+def nearest_within(dist: np.ndarray, reach: np.ndarray) -> np.ndarray:
     """(N,) per image the hypothesis nearest relative to its reach, if within it, else -1."""
     relative = dist / reach
     return np.where(relative.min(axis=1) <= 1.0, relative.argmin(axis=1), -1)
@@ -357,7 +363,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     _, phi_star, rotation_density, agree, s_star, t = best
     assert isinstance(t, np.ndarray)
     origin = _origin_mode(t[agree], weights[agree], bw)
-    chosen = _nearest_within(np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf), reach)
+    chosen = nearest_within(np.where(agree, np.linalg.norm(t - origin, axis=-1), np.inf), reach)
 
     # 4. refine on the inliers
     sim = Similarity.from_yaw(s_star, phi_star, origin)
@@ -367,7 +373,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
             break
         pick = (idx, chosen[idx])
         sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], weights[pick], kernel_m[pick], conf)
-        chosen = _nearest_within(hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg), reach)
+        chosen = nearest_within(hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg), reach)
 
     # 5. confidence at the refined consensus
     distance = np.where(valid, np.linalg.norm(p - sim.apply(q)[:, None, :], axis=-1), np.inf)
