@@ -10,18 +10,21 @@ in ``OUT/baseline/submission/<site>/``.
 
 The placed parts merge into one model, bundle-adjusted with the hypotheses that agree as position
 priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part placed are then
-registered into it by their verified matches where they can (``satsfm.alignment.register``).
+registered into it by their verified matches where they can (``satsfm.alignment.register``), and each
+of the rest takes the hypothesis that its rank and the placed cameras back most
+(``satsfm.alignment.pick``).
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
 alignment though no hypothesis agrees), ``aligned-registered`` (registered into the merged model by
 absolute pose), ``crossview-fallback`` (not registered, its submodel is unreliable, or it is an outlier
-of a submodel whose up is not trusted: its top-1 cross-view hypothesis), each with a confidence in
-[0, 1].
+of a submodel whose up is not trusted: one of its cross-view hypotheses, the top-1 unless the status
+says which), each with a confidence in [0, 1]; ``alignment.json`` records each fallback's pick.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +32,7 @@ import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
 from satsfm.alignment.merge import PlacedPart, merge_parts
+from satsfm.alignment.pick import pick_hypothesis
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
 from satsfm.alignment.refine import consensus_priors, poses_in_model, refine_with_priors
 from satsfm.alignment.register import Registration, register_images
@@ -77,6 +81,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     poses: dict[str, ImagePose] = {}
     placed: list[PlacedPart] = []
     untrusted: set[str] = set()  # outliers not carried: their submodel's up is not trusted
+    fallback_reasons: dict[str, str] = {}
     consensus_records: list[dict] = []
     part_records: list[dict] = []
     for sub in submodels:
@@ -112,15 +117,27 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
                 reason = "outlier of a submodel whose up is not trusted"
             else:
                 reason = "submodel unreliable" if stem in registered else "not registered by SfM"
+            fallback_reasons[stem] = reason
             poses[stem] = fallback_pose(stem, hyps, reason)
 
     priors = consensus_priors(poses, hyps, conf.consensus, conf.refine)
     merged, refinement = refine_with_priors(merge_parts(placed), priors, conf.refine)
     if refinement["refined"]:
         poses = poses_in_model(poses, merged)
-    fallbacks = [stem for stem, pose in poses.items() if pose.status.startswith("crossview-fallback")]
+    fallbacks = sorted(fallback_reasons)
     registrations = register_images(merged, out_dir / "sfm" / "database.db", fallbacks, conf.register)
     poses |= {stem: registered_pose(stem, reg, poses) for stem, reg in registrations.items()}
+    picks: dict[str, dict] = {}
+    standing = [p for p in poses.values() if p.status == "aligned" or p.status.startswith("aligned-registered")]
+    placed_en_m = np.array([(p.east_m, p.north_m) for p in standing]).reshape(-1, 2)
+    for stem in (s for s in fallbacks if s not in registrations):
+        pick = pick_hypothesis(hypothesis_arrays(hyps, [stem]), placed_en_m, conf.consensus.rank_weight_decay,
+                               conf.pick)  # fmt: skip
+        picks[stem] = {"hypothesis": pick.index, "share": pick.share, "placed_near": pick.placed_near}
+        if pick.index:
+            k, count, near = pick.index + 1, len(hyps.images[stem].hypotheses), pick.placed_near
+            reason = f"{fallback_reasons[stem]}; its hypothesis {k} of {count}, {near:.1f} placed cameras near it"
+            poses[stem] = fallback_pose(stem, hyps, reason, pick.index, pick.share)
 
     site = hyps.site
     write_json(out_dir / "consensus" / "summary.json", {"submodels": consensus_records})
@@ -130,10 +147,12 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         "candidates": sorted(fallbacks),
         "registered": {stem: reg.record() for stem, reg in sorted(registrations.items())},
     }
+    fallback_picks = {"config": asdict(conf.pick), "images": dict(sorted(picks.items()))}
     write_json(out_dir / "aligned" / "alignment.json", {"simulation": hyps.simulation, "config": settings,
                                                         "parts": part_records, "splits": splits,
                                                         "refinement": refinement,
-                                                        "registration": registration})  # fmt: skip
+                                                        "registration": registration,
+                                                        "fallbacks": fallback_picks})  # fmt: skip
     write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", cameras_geojson(poses, hyps))
     merged_images = write_merged_model(out_dir, merged, hyps)

@@ -1,5 +1,5 @@
 """Where the aligned parts put their images: ENU camera poses, and the fallback of an image no part
-holds (its top-1 cross-view hypothesis).
+holds (one of its cross-view hypotheses).
 
 Heights: a levelled submodel has no metric height, and satellite poses none at all, so each part's
 median camera is put ``CAMERA_HEIGHT_M`` above ENU up = 0 (the ground), a stated prior for handheld
@@ -96,11 +96,13 @@ def poses_of_submodel(sub: Submodel, rec: pycolmap.Reconstruction,
     return poses, placed
 
 
-def fallback_pose(stem: str, hyps: HypothesisSet, reason: str) -> ImagePose:
-    """An image's top-1 hypothesis as its pose, at half its confidence, with why (and, for a position-only
-    one, that its heading is unknown)."""
+def fallback_pose(stem: str, hyps: HypothesisSet, reason: str, k: int = 0, share: float = 1.0) -> ImagePose:
+    """An image's hypothesis ``k`` (default its top-1) as its pose, with why (and, for a position-only one,
+    that its heading is unknown); its confidence half the image's, times ``share`` for another than the
+    top-1 (``satsfm.alignment.pick``: its share of the image's backing)."""
     im = hyps.images[stem]
-    top = im.hypotheses[0]  # every image has one, a fallback at least
-    unknown = ", heading unknown" if top.heading_deg is None else ""
-    return ImagePose(stem, top.east_m, top.north_m, CAMERA_HEIGHT_M, im.top_cam_from_enu(), 0.5 * im.confidence,
+    chosen = im.hypotheses[k]  # every image has one, a fallback at least
+    unknown = ", heading unknown" if chosen.heading_deg is None else ""
+    confidence = 0.5 * im.confidence * (share if k else 1.0)
+    return ImagePose(stem, chosen.east_m, chosen.north_m, CAMERA_HEIGHT_M, im.cam_from_enu(k), confidence,
                      f"crossview-fallback: {reason}{unknown}", None, None)  # fmt: skip

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from satsfm.alignment.pick import PickConfig
 from satsfm.alignment.refine import RefineConfig
 from satsfm.alignment.register import RegisterConfig
 from satsfm.consensus.kde import (
@@ -61,6 +62,8 @@ class AlignConfig:
     """The merged model's bundle adjustment with the consensus positions as priors."""
     register: RegisterConfig = field(default_factory=RegisterConfig)
     """Registration of the images no part placed into the merged model by their matches."""
+    pick: PickConfig = field(default_factory=PickConfig)
+    """How an image nothing placed chooses among its hypotheses."""
 
 
 @dataclass(frozen=True)

@@ -69,10 +69,10 @@ class ImageHypotheses:
         return cls(stem, tuple(Hypothesis(**h) for h in data["hypotheses"]), data["pitch_deg"], data["status"],
                    data["confidence"])  # fmt: skip
 
-    def top_cam_from_enu(self) -> np.ndarray:
-        """The camera rotation the top-1 hypothesis stands for: its heading (north for a position-only
-        one, whose status says the heading is unknown), the image's pitch, no roll."""
-        heading = self.hypotheses[0].heading_deg
+    def cam_from_enu(self, k: int = 0) -> np.ndarray:
+        """The camera rotation hypothesis ``k`` (default the top-1) stands for: its heading (north for a
+        position-only one, whose status says the heading is unknown), the image's pitch, no roll."""
+        heading = self.hypotheses[k].heading_deg
         return cam_from_enu_from_heading_pitch_roll(0.0 if heading is None else heading, self.pitch_deg, 0.0)
 
 
@@ -123,7 +123,7 @@ def write_top1_submission(pred_dir: str | Path, hyps: HypothesisSet) -> list[Pat
             raise SatsfmError(f"image {stem} has no cross-view hypothesis, not even a fallback")
         status = f"crossview-{hyps.backend}" + ("" if im.status == "ok" else f" {im.status}")
         status = labelled_status(status, hyps.simulation)
-        pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, im.top_cam_from_enu(), confidence=im.confidence,
+        pred = prediction_from_pose(stem, top.lat_deg, top.lon_deg, im.cam_from_enu(), confidence=im.confidence,
                                     status=status)  # fmt: skip
         paths.append(write_prediction(pred_dir, pred))
     return paths
