@@ -19,6 +19,8 @@ from satsfm.sfm.submodel import read_submodels
 
 from .test_register import _leave_out
 
+ON = PickConfig(enabled=True)
+
 
 def _one_image(east_north_m: list[tuple[float, float]]) -> Hypotheses:
     en = np.array([east_north_m], float)
@@ -28,24 +30,24 @@ def _one_image(east_north_m: list[tuple[float, float]]) -> Hypotheses:
 def test_a_lower_rank_among_placed_cameras_beats_a_top_1_where_nobody_stood():
     placed = np.array([[50.0 + dx, 20.0] for dx in (-4.0, -2.0, 0.0, 2.0, 4.0)])  # a walk along y = 20
     hyps = _one_image([(-120.0, 80.0), (51.0, 21.0), (200.0, -30.0)])
-    pick = pick_hypothesis(hyps, placed, 0.8, PickConfig())
+    pick = pick_hypothesis(hyps, placed, 0.8, ON)
     near = sum(np.exp(-np.sum((placed - [51.0, 21.0]) ** 2, axis=1) / 200.0))
     backing = np.array([0.3, 0.8 * (0.3 + near), 0.64 * 0.3])
     assert pick.index == 1
     assert pick.placed_near == pytest.approx(near)
     assert pick.share == pytest.approx(backing[1] / backing.sum())
     # nobody placed, or the pick off: the rank decides
-    assert pick_hypothesis(hyps, np.empty((0, 2)), 0.8, PickConfig()).index == 0
+    assert pick_hypothesis(hyps, np.empty((0, 2)), 0.8, ON).index == 0
     assert pick_hypothesis(hyps, placed, 0.8, PickConfig(enabled=False)).index == 0
 
 
 def test_a_stand_in_is_never_taken_and_one_camera_does_not_overturn_a_far_better_rank():
     placed = np.array([[0.0, 0.0]])
     hyps = _one_image([(np.nan, np.nan), (300.0, 0.0)])  # a backend's stand-in first: no real position
-    assert pick_hypothesis(hyps, placed, 0.8, PickConfig()).index == 1
-    assert pick_hypothesis(_one_image([(np.nan, np.nan)]), placed, 0.8, PickConfig()).index == 0
+    assert pick_hypothesis(hyps, placed, 0.8, ON).index == 1
+    assert pick_hypothesis(_one_image([(np.nan, np.nan)]), placed, 0.8, ON).index == 0
     far_ranks = Hypotheses(np.array([[(300.0, 0.0), (0.0, 20.0)]]), np.zeros((1, 2)), rank=np.array([[0, 9]]))
-    assert pick_hypothesis(far_ranks, placed, 0.8, PickConfig()).index == 0  # 0.8**9 * (0.3 + 0.14) < 0.3
+    assert pick_hypothesis(far_ranks, placed, 0.8, ON).index == 0  # 0.8**9 * (0.3 + 0.14) < 0.3
 
 
 def test_an_image_with_nothing_shared_takes_its_hypothesis_among_its_neighbours(campus_walk, walk_run, tmp_path):

@@ -22,8 +22,8 @@ from satsfm.consensus.kde import Hypotheses
 class PickConfig:
     """How an image nothing placed chooses among its hypotheses (module docstring)."""
 
-    enabled: bool = True
-    """Off: it takes its top-1."""
+    enabled: bool = False
+    """Off (the default): it takes its top-1."""
     bandwidth_m: float = 10.0
     """A placed camera at distance ``d`` backs a hypothesis by ``exp(-d^2 / 2 b^2)``, m."""
     floor: float = 0.3

@@ -10,8 +10,8 @@ in ``OUT/baseline/submission/<site>/``.
 
 The placed parts merge into one model, bundle-adjusted with the hypotheses that agree as position
 priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part placed are then
-registered into it by their verified matches where they can (``satsfm.alignment.register``), and each
-of the rest takes the hypothesis that its rank and the placed cameras back most
+registered into it by their verified matches where they can (``satsfm.alignment.register``); with
+``pick`` on, each of the rest takes the hypothesis that its rank and the placed cameras back most
 (``satsfm.alignment.pick``).
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
