@@ -117,3 +117,48 @@ def test_a_split_part_at_another_scale_that_is_a_region_of_its_own_gets_its_own_
             assert parts[1].similarity is not parts[0].similarity and not parts[1].outlier.any()
             placed = parts[1].similarity.apply(q[odd])
             assert np.linalg.norm(placed - true_p[odd], axis=1).max() <= 2.0
+
+
+def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
+    """40 views placed right and 12 that SfM glued onto their look-alike twin (turned 180 deg about the
+    block's centre). Six of the 12 have their top-1 right and their twin second, the other six the
+    reverse; the first six carry a phone fix (8 m, 1-sigma) at the truth, and so do half of the 40, a
+    fifth of those fixes 50-500 m off. Every image has a hypothesis that agrees with where the submodel
+    puts it, so without the rule none is an outlier and the six stay about 40 m off; with it, they split
+    off and land within 5 m, and the 40 all stay within 5 m."""
+    rng = np.random.default_rng(3)
+    q, yaw = _scene(rng, 52, (0.0, 0.0))
+    q[:, 0] *= 4.0  # a 40-unit street
+    glued, top1_right = np.arange(40, 52), np.arange(40, 46)
+    truth_q, truth_yaw = q.copy(), yaw.copy()
+    truth_q[glued] = 2 * np.array([20.0, 8.0]) - q[glued]  # truly on the other side of the block
+    truth_yaw[glued] = yaw[glued] + 180.0
+    true_p, true_h = TRUTH.apply(truth_q), TRUTH.heading_deg(truth_yaw)
+    twin_p, twin_h = TRUTH.apply(q), TRUTH.heading_deg(yaw)  # where the glued model puts them
+    en = np.full((52, 3, 2), np.nan)
+    hd = np.full((52, 3), np.nan)
+    sigma = np.zeros((52, 3))
+    rank = np.tile([0, 1, 0], (52, 1))
+    en[:, 0], hd[:, 0] = true_p + rng.normal(0, 1.0, (52, 2)), true_h + rng.normal(0, 2.0, 52)
+    en[:, 1], hd[:, 1] = rng.uniform(-150, 150, (52, 2)) + TRUTH.translation, rng.uniform(-180, 180, 52)
+    en[glued, 1], hd[glued, 1] = twin_p[glued], twin_h[glued]
+    second = glued[6:]  # their top-1 is the twin
+    en[second, :2], hd[second, :2] = en[second, 1::-1].copy(), hd[second, 1::-1].copy()
+    with_fix = np.concatenate([np.arange(0, 40, 2), top1_right])
+    en[with_fix, 2] = true_p[with_fix] + rng.normal(0, 8.0, (len(with_fix), 2))
+    far = rng.choice(np.arange(0, 40, 2), 4, replace=False)
+    bearing = rng.uniform(0, 2 * np.pi, 4)
+    en[far, 2] = true_p[far] + rng.uniform(50, 500, (4, 1)) * np.stack([np.cos(bearing), np.sin(bearing)], -1)
+    sigma[with_fix, 2] = 8.0
+    hyps = Hypotheses(en, wrap_deg(hd), sigma, rank)
+    errors = {}
+    for rule in (False, True):
+        parts = align_with_splits(q, yaw, hyps, AlignConfig(outlier_by_fix=rule))
+        placed = np.full((52, 2), np.nan)
+        for part in parts:
+            placed[part.images] = part.similarity.apply(q[part.images])
+        errors[rule] = np.linalg.norm(placed - true_p, axis=1)
+        print(f"rule {rule}: parts {[(p.path, len(p.images), p.reason[:30]) for p in parts]}")
+    assert errors[False][top1_right].min() >= 30.0
+    assert errors[True][top1_right].max() <= 5.0
+    assert errors[True][:40].max() <= 5.0 and errors[False][:40].max() <= 5.0

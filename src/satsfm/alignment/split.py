@@ -3,16 +3,18 @@
 The 4-DoF similarity comes from the KDE consensus (``satsfm.consensus.kde``). An image is an outlier
 when none of its hypotheses lies within ``outlier_threshold_m`` (15 m; a hypothesis with a stated
 uncertainty ``u``: ``max(15 m, sigma_reach * u)``) of where the similarity puts it with a heading that
-agrees (a position-only one agrees with any). When at least ``min_outliers_to_split`` (3) images are
-outliers, the submodel may hold two sub-scenes wrongly glued together (doppelgangers): its outliers
-become a new part, keeping their SfM poses, aligned recursively. A part whose own consensus is
-reliable gets its own similarity when it is at its parent's scale (a piece of the same reconstruction)
-or when it is a region of the reconstruction of its own, most of the 3D points its images observe
-unseen by the submodel's other images (a piece glued on by look-alikes, or drifted, at a scale of its
-own); otherwise its images stay with their parent's similarity, flagged as outliers (images among the
-rest, their points seen by it: SfM ties them to it, and their hypotheses agree on a look-alike), unless
-the submodel's levelled geometry is not to be carried (``carry_outliers`` off: its up is not trusted,
-a bent model), when they get none. A glued submodel
+agrees (a position-only one agrees with any), or when its position fix (a phone's GPS: a position-only
+hypothesis with a stated uncertainty) and its cross-view top-1 both disagree, whatever a lower-rank
+hypothesis says (a look-alike's twin, where SfM glued the image). When at least
+``min_outliers_to_split`` (3) images are outliers, the submodel may hold two sub-scenes wrongly glued
+together (doppelgangers): its outliers become a new part, keeping their SfM poses, aligned recursively.
+A part whose own consensus is reliable gets its own similarity when it is at its parent's scale (a piece
+of the same reconstruction) or when it is a region of the reconstruction of its own, most of the 3D
+points its images observe unseen by the submodel's other images (a piece glued on by look-alikes, or
+drifted, at a scale of its own); otherwise its images stay with their parent's similarity, flagged as
+outliers (images among the rest, their points seen by it: SfM ties them to it, and their hypotheses
+agree on a look-alike), unless the submodel's levelled geometry is not to be carried
+(``carry_outliers`` off: its up is not trusted, a bent model), when they get none. A glued submodel
 halves the consensus support, so one that is weak overall but coherent on enough images
 (``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. Every
 split is recorded.
@@ -55,6 +57,10 @@ class AlignConfig:
     max_shared_point_fraction: float = 0.75
     """... unless at most this fraction of the 3D points its images observe are observed by the submodel's
     other images too (a region of its own)."""
+    outlier_by_fix: bool = True
+    """An image whose position fix (a position-only hypothesis with a stated uncertainty: a phone's GPS)
+    and cross-view top-1 both disagree with the similarity is an outlier even where a lower-rank
+    hypothesis agrees (a look-alike's: two independent sources against one)."""
     max_depth: int = 4
     """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
@@ -110,6 +116,14 @@ class Covisibility:
         return len(mine & rest) / len(mine) if mine else 1.0
 
 
+def _against_fix_and_top1(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
+    """(N,) the images that have a position fix and a headed top-1, neither ``within`` reach ((N, K))."""
+    valid = np.isfinite(hyps.east_north_m).all(axis=-1)
+    fix = valid & np.isnan(hyps.heading_deg) & (hyps.sigma > 0)
+    top1 = valid & ~np.isnan(hyps.heading_deg) & (hyps.ranks == 0)
+    return fix.any(axis=1) & top1.any(axis=1) & ~(within & fix).any(axis=1) & ~(within & top1).any(axis=1)
+
+
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
                       path: str = "0", depth: int = 0, carry_outliers: bool = True,
                       covisibility: Covisibility | None = None) -> list[AlignedPart]:  # fmt: skip
@@ -131,7 +145,10 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     assert sim is not None  # a reliable consensus has one
     # per image, its nearest hypothesis with a heading that agrees, relative to the threshold's reach
     residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
-    outlier = (residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus)).min(axis=1) > 1.0
+    within = residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus) <= 1.0
+    outlier = ~within.any(axis=1)
+    if conf.outlier_by_fix:
+        outlier |= _against_fix_and_top1(hyps, within)
     if outlier.sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
         return [AlignedPart(path, images, sim, result.confidence, "ok", outlier)]
     keep = np.nonzero(~outlier)[0]
