@@ -1,6 +1,6 @@
-"""The images nothing placed (no reliable part holds them and registration found no pose): each takes,
-among its own cross-view hypotheses, the one that its rank and the site's placed cameras back most,
-never a fixed rank.
+"""The images nothing placed (no reliable part holds them and registration found no pose), with
+``PickConfig.enabled``: each takes, among its own cross-view hypotheses, the one that its rank and the
+site's placed cameras back most, not always its top-1.
 
 A collection's photos are taken where its other photos are: hypothesis k of an image at ENU position
 ``p_k`` is backed by ``decay ** rank_k * (floor + sum_j exp(-|p_k - c_j|^2 / 2 b^2))``, ``c_j`` the
