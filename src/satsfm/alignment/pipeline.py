@@ -130,7 +130,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     picks: dict[str, dict] = {}
     standing = [p for p in poses.values() if p.status == "aligned" or p.status.startswith("aligned-registered")]
     placed_en_m = np.array([(p.east_m, p.north_m) for p in standing]).reshape(-1, 2)
-    for stem in (s for s in fallbacks if s not in registrations):
+    for stem in (s for s in fallbacks if s not in registrations and conf.pick.enabled):
         pick = pick_hypothesis(hypothesis_arrays(hyps, [stem]), placed_en_m, conf.consensus.rank_weight_decay,
                                conf.pick)  # fmt: skip
         picks[stem] = {"hypothesis": pick.index, "share": pick.share, "placed_near": pick.placed_near}
