@@ -22,22 +22,37 @@ recall@1 and @5 of a cell holding the camera and the share whose best right hypo
 22.5 deg (``satsfm.evaluation.retrieval``), and seconds per image:
 
     python benchmarks/heldout.py --retrieval RUN --only campus degraded-4 --results benchmarks/results/retrieval.md
+
+With ``--retrieval RUN --fine FINE`` the learned backend refines each retrieved placement with the fine
+matcher trained in ``FINE``, and the rows add the top-1 within 5 m. With ``--fine FINE`` alone it measures
+the fine matcher given the right cell (the 70 m cell of the site's tiling whose centre is nearest the
+camera, its bounding box in ENU; every heading searched): the median position and heading error of the
+refined pose and of the dense stage's start, and the share within 1, 2 and 5 m:
+
+    python benchmarks/heldout.py --fine FINE --only campus degraded-4 --results benchmarks/results/fine.md
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 
-from satsfm.crossview.pipeline import CrossviewConfig
+import numpy as np
+
+from satsfm.crossview.pipeline import CrossviewConfig, image_queries, search_area
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.retrieval import score_retrieval
 from satsfm.evaluation.summaries import evaluate
+from satsfm.geo.angles import angle_diff_deg
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
+from satsfm.io.site import load_site
+from satsfm.learned.backend import bev_features, embed, feature_enu_m, fine_poses, query_view, weights_of
 from satsfm.learned.config import LearnedConfig
 from satsfm.run import RunConfig, run
 from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
@@ -55,6 +70,12 @@ COLUMNS = {
 RETRIEVAL_COLUMNS = {
     "scenario": "scenario", "backend": "backend", "images": "images", "recall_at_1": "recall@1",
     "recall_at_5": "recall@5", "heading_within": "best right cell's heading within 22.5 deg",
+    "s_per_image": "s / image",
+}  # fmt: skip
+FINE_COLUMNS = {
+    "scenario": "scenario", "images": "images", "median_m": "median m", "median_deg": "median deg",
+    "within_1m": "within 1 m", "within_2m": "within 2 m", "within_5m": "within 5 m",
+    "start_median_m": "dense start median m", "start_median_deg": "dense start median deg",
     "s_per_image": "s / image",
 }  # fmt: skip
 
@@ -95,20 +116,74 @@ def run_scenario(name: str, truth: Path, blind: Path, work: Path, backend: str) 
     }  # fmt: skip
 
 
-def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights: Path, exif_strip: float) -> list[dict]:
-    """The learned and the classical cross-view stage on one blind site, scored as retrieval."""
+def true_poses(truth: Path, area) -> dict[str, tuple[float, float, float]]:
+    """Each reference image's east, north (m, the area's ENU) and heading (deg): scoring only."""
+    poses = {}
+    for stem, ext in load_site(truth).reference_extrinsics().items():
+        east, north, _ = area.frame.enu_from_lla(ext.lat_deg, ext.lon_deg, 0.0)
+        poses[stem] = (float(east), float(north), heading_pitch_roll_from_cam_from_enu(ext.cam_from_enu())[0])
+    return poses
+
+
+def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights: Path, exif_strip: float,
+                       fine: Path | None = None) -> list[dict]:  # fmt: skip
+    """The learned (with ``fine``, refined) and the classical cross-view stage on one blind site, scored as
+    retrieval and by the top-1 within 5 m."""
     name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
+    learned = LearnedConfig(weights=str(weights), fine_weights=None if fine is None else str(fine))
     rows = []
     for backend in ("learned", "classical"):
-        cv_conf = CrossviewConfig(backend=backend, learned=LearnedConfig(weights=str(weights)))
+        cv_conf = CrossviewConfig(backend=backend, learned=learned)
         t0 = time.perf_counter()
         hyps = crossview_run(blind, work / name / f"crossview-{backend}", cv_conf)
         wall_s = time.perf_counter() - t0
         score = score_retrieval(hyps, truth, cv_conf)
-        rows.append({"scenario": name, "backend": backend, "images": score.images, "recall_at_1": score.recall_at_1,
+        poses = true_poses(truth, search_area(load_site(blind, require_rasters=True), cv_conf))
+        top1 = [math.dist(poses[stem][:2], (image.hypotheses[0].east_m, image.hypotheses[0].north_m)) <= 5.0
+                for stem, image in hyps.images.items() if stem in poses and image.hypotheses]  # fmt: skip
+        label = backend if backend == "classical" or fine is None else "learned + fine"
+        rows.append({"scenario": name, "backend": label, "images": score.images, "recall_at_1": score.recall_at_1,
                      "recall_at_5": score.recall_at_5, "heading_within": score.heading_within,
+                     "top1_within_5m": float(np.mean(top1)) if top1 else 0.0,
                      "s_per_image": wall_s / max(len(hyps.images), 1)})  # fmt: skip
     return rows
+
+
+def fine_scenario(scenario: str, step: int, seed: int, work: Path, fine: Path, exif_strip: float) -> dict:
+    """The fine matcher given each image's right cell (every heading searched) on one blind site: its
+    inputs truth-free (the images' EXIF cameras, vertical vanishing points), the cell chosen and the poses
+    scored by the truth."""
+    name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
+    site = load_site(blind, require_rasters=True)
+    area = search_area(site, CrossviewConfig())
+    conf = LearnedConfig(fine_weights=str(fine))
+    trained = weights_of(fine, "fine")
+    network = trained.load(conf)
+    embedded = embed(network, trained, area, conf.device)
+    east, north = feature_enu_m(embedded.image, embedded.on_raster.shape)
+    poses = true_poses(truth, area)
+    errors = []
+    t0 = time.perf_counter()
+    queries = [q for q in image_queries(site) if q.stem in poses]
+    for query in queries:
+        view = query_view(query, conf, seed)
+        if view is None:
+            continue
+        corners = area.cell_at(*poses[query.stem][:2]).footprint_enu_m
+        (e0, n0), (e1, n1) = corners.min(axis=0), corners.max(axis=0)
+        cell = (east >= e0) & (east <= e1) & (north >= n0) & (north <= n1) & embedded.on_raster
+        refined, start, _ = fine_poses(network, embedded, bev_features(network, trained, view, conf.device),
+                                       cell[None, None])  # fmt: skip
+        e, n, heading = poses[query.stem]
+        errors.append([math.dist(refined[0, :2], (e, n)), abs(angle_diff_deg(refined[0, 2], heading)),
+                       math.dist(start[0, :2], (e, n)), abs(angle_diff_deg(start[0, 2], heading))])  # fmt: skip
+    wall_s = time.perf_counter() - t0
+    err = np.array(errors)
+    return {"scenario": name, "images": len(err), "median_m": float(np.median(err[:, 0])),
+            "median_deg": float(np.median(err[:, 1])), "within_1m": float(np.mean(err[:, 0] <= 1.0)),
+            "within_2m": float(np.mean(err[:, 0] <= 2.0)), "within_5m": float(np.mean(err[:, 0] <= 5.0)),
+            "start_median_m": float(np.median(err[:, 2])), "start_median_deg": float(np.median(err[:, 3])),
+            "s_per_image": wall_s / max(len(err), 1)}  # fmt: skip
 
 
 def table(rows: list[dict], columns: dict[str, str] = COLUMNS) -> str:
@@ -136,6 +211,8 @@ def main() -> None:
     parser.add_argument("--results", type=Path, help="write the table here (markdown)")
     parser.add_argument("--append", action="store_true", help="append to --results instead of replacing it")
     parser.add_argument("--retrieval", type=Path, metavar="RUN", help="measure the retriever trained in RUN instead")
+    parser.add_argument("--fine", type=Path, metavar="FINE", help="the fine matcher trained in FINE: with "
+                        "--retrieval, refining the retriever's placements; alone, given the right cell")  # fmt: skip
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
@@ -148,19 +225,26 @@ def main() -> None:
             if args.only and name not in args.only:
                 continue
             if args.retrieval:
-                new_rows = retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip)
+                new_rows = retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip,
+                                              args.fine)  # fmt: skip
+            elif args.fine:
+                new_rows = [fine_scenario(scenario, step, args.seed, work, args.fine, args.exif_strip)]
             else:
                 sites = scenario_sites(scenario, step, args.seed, work, args.exif_strip, args.gps)
                 new_rows = [run_scenario(*sites, work, backend) for backend in args.backend]
             rows += new_rows
             print("\n".join(json.dumps(r) for r in new_rows), flush=True)
     kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
-    what = f"Cross-view retrieval (learned: {args.retrieval})" if args.retrieval else "Scenario suite"
+    what = (f"Cross-view retrieval (learned: {args.retrieval}{f', fine: {args.fine}' if args.fine else ''})"
+            if args.retrieval else f"The fine matcher ({args.fine}) given the right cell" if args.fine
+            else "Scenario suite")  # fmt: skip
     gps = f", a GPS fix in the EXIF of {100 * args.gps:.0f}% of the images" if args.gps else ""
     header = (f"{what}, {kind} seed {args.seed}, truth-free (reference/ and site.json "
               f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images{gps}; commit {commit}"
               f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
-    text = header + "\n\n" + table(rows, RETRIEVAL_COLUMNS if args.retrieval else COLUMNS) + "\n"
+    columns = (dict(RETRIEVAL_COLUMNS, top1_within_5m="top-1 within 5 m") if args.retrieval and args.fine
+               else RETRIEVAL_COLUMNS if args.retrieval else FINE_COLUMNS if args.fine else COLUMNS)  # fmt: skip
+    text = header + "\n\n" + table(rows, columns) + "\n"
     print(text)
     if args.results:
         args.results.parent.mkdir(parents=True, exist_ok=True)

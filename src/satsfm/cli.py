@@ -27,6 +27,7 @@ RUN_ALIASES = {
     "crossview.seed": ("--seed",),
     "sfm.num_threads": ("--threads",),
     "crossview.learned.weights": ("--weights",),
+    "crossview.learned.fine_weights": ("--fine-weights",),
     **{f"crossview.simulated.{name}": (f"--sim-{name.replace('_', '-')}",)
        for name in ("outlier_rate", "doppel_rate", "sigma_m", "sigma_deg", "topk_recall")},
 }  # fmt: skip
@@ -52,7 +53,7 @@ def _resolved(args: argparse.Namespace) -> Any:
     base = None
     if args.config_class is TrainConfig:  # a preset's values under the file's and the flags'
         name = getattr(args, "preset", None) or (read_toml(args.config) if args.config else {}).get("preset")
-        base = preset_config(name or TrainConfig.preset)
+        base = preset_config(name or TrainConfig.preset, args.model_name)
     return resolve(args.config_class, args, args.config, base)
 
 
@@ -135,13 +136,15 @@ def _cmd_train(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.learned.backend import require_torch
 
     require_torch()
-    from satsfm.learned.train import train_retrieval
+    from satsfm.learned.train import train
 
     if not args.sites:
-        raise SatsfmError("satsfm train retrieval needs --sites DIR [DIR ...] (posed sites: reference/ as labels)")
+        raise SatsfmError(f"satsfm train {args.model_name} needs --sites DIR [DIR ...] (posed sites: reference/ as "
+                          "labels)")  # fmt: skip
     sites = [site for d in args.sites for site in _site_folders(d)]
-    weights = train_retrieval(sites, args.out, conf, resume=args.resume)
-    print(f"retriever trained on {len(sites)} sites: {weights}")
+    weights = train(args.model_name, sites, args.out, conf, resume=args.resume)
+    what = "retriever" if args.model_name == "retrieval" else "fine matcher"
+    print(f"{what} trained on {len(sites)} sites: {weights}")
     return 0
 
 
@@ -253,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     from satsfm.alignment.split import AlignConfig
     from satsfm.config import BatchConfig, DemoConfig, RunConfig
     from satsfm.crossview.config import CrossviewConfig
-    from satsfm.learned.config import TrainConfig
+    from satsfm.learned.config import MODELS, TrainConfig
     from satsfm.sfm.config import SfmConfig
     from satsfm.synthetic.config import SynthConfig
 
@@ -313,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _subcommand(sub, "train", "train a learned cross-view model on posed sites (their reference/ the labels)",
                     _cmd_train)  # fmt: skip
     configured.append((p, TrainConfig, {"model.backbone_weights": ("--backbone-weights",)}))
-    p.add_argument("model_name", choices=("retrieval",), help="which model: retrieval (the dense retriever)")
+    p.add_argument("model_name", choices=MODELS, help="which model: retrieval (the dense retriever) or fine (the "
+                   "fine 3-DoF matcher)")  # fmt: skip
     p.add_argument("--sites", type=Path, nargs="+", metavar="DIR", help="posed sites, or folders of them")
     p.add_argument("--out", type=Path, help="training run folder (weights, config, metrics, curves)")
     p.add_argument("--resume", action="store_true", help="go on from the run folder's last finished epoch")

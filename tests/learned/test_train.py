@@ -14,8 +14,9 @@ from satsfm.cli import main
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.errors import SatsfmError
+from satsfm.learned.backend import weights_of
 from satsfm.learned.config import LearnedConfig, TrainConfig
-from satsfm.learned.train import train_retrieval
+from satsfm.learned.train import train
 from satsfm.settings import to_toml
 
 TINY = dataclasses.replace(TrainConfig(), epochs=1, batch_size=2, max_images_per_site=4, crop_m=48.0,
@@ -26,7 +27,7 @@ TINY = dataclasses.replace(TrainConfig(), epochs=1, batch_size=2, max_images_per
 @pytest.fixture(scope="module")
 def trained(campus_walk, one_camera_walk, tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "run"
-    train_retrieval([campus_walk, one_camera_walk], out, TINY)
+    train("retrieval", [campus_walk, one_camera_walk], out, TINY)
     return out
 
 
@@ -42,7 +43,7 @@ def test_a_run_folder_holds_weights_config_metrics_and_curves(trained, campus_wa
 
 def test_same_seed_same_weights(trained, campus_walk, one_camera_walk, tmp_path):
     again = tmp_path / "again"
-    train_retrieval([campus_walk, one_camera_walk], again, TINY)
+    train("retrieval", [campus_walk, one_camera_walk], again, TINY)
     assert (again / "model.safetensors").read_bytes() == (trained / "model.safetensors").read_bytes()
 
 
@@ -50,7 +51,7 @@ def test_a_run_killed_after_its_first_epoch_resumes_to_the_uninterrupted_weights
                                                                                   tmp_path):  # fmt: skip
     conf = dataclasses.replace(TINY, epochs=2, max_images_per_site=12)
     straight = tmp_path / "straight"
-    train_retrieval([campus_walk, one_camera_walk], straight, conf)
+    train("retrieval", [campus_walk, one_camera_walk], straight, conf)
     (tmp_path / "conf.toml").write_text(to_toml(conf))
     command = [sys.executable, "-m", "satsfm", "train", "retrieval", "--sites", str(campus_walk), str(one_camera_walk),
                "--out", str(tmp_path / "killed"), "--config", str(tmp_path / "conf.toml")]  # fmt: skip
@@ -68,9 +69,9 @@ def test_a_run_killed_after_its_first_epoch_resumes_to_the_uninterrupted_weights
 
 def test_training_refuses_what_it_cannot_use(campus_walk, trained, tmp_path, capsys):
     with pytest.raises(SatsfmError, match="at least 2 sites"):
-        train_retrieval([campus_walk], tmp_path / "one", TINY)
+        train("retrieval", [campus_walk], tmp_path / "one", TINY)
     with pytest.raises(SatsfmError, match="holds a training run already"):
-        train_retrieval([campus_walk, campus_walk], trained, TINY)
+        train("retrieval", [campus_walk, campus_walk], trained, TINY)
     assert main(["train", "retrieval", "--sites", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")]) == 2
     assert "site folder" in capsys.readouterr().err
     assert main(["train", "retrieval", "--sites", str(campus_walk), "--out", str(tmp_path / "r"),
@@ -90,3 +91,46 @@ def test_the_learned_backend_gives_top_k_placements_flagged_retrieval_only(train
         assert all(math.dist(a, b) >= 35.0 for k, a in enumerate(positions) for b in positions[k + 1 :])
     with pytest.raises(SatsfmError, match="needs trained weights"):
         crossview_run(campus_walk, tmp_path / "none", dataclasses.replace(conf, learned=LearnedConfig()))
+
+
+@pytest.fixture(scope="module")
+def trained_fine(campus_walk, one_camera_walk, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "fine"
+    conf = dataclasses.replace(TINY, crop_jitter_m=4.0, model=dataclasses.replace(TINY.model, headings=16))
+    train("fine", [campus_walk, one_camera_walk], out, conf)
+    return out
+
+
+def test_a_fine_run_records_its_refinement_and_its_refined_errors(trained_fine):
+    record = json.loads((trained_fine / "config.json").read_text())
+    assert record["model_name"] == "fine" and record["train"]["refine"]["iterations"] == 4
+    with (trained_fine / "metrics.csv").open() as f:
+        row = next(csv.DictReader(f))
+    assert 0.0 <= float(row["val_median_m"]) < 100.0 and 0.0 <= float(row["val_median_deg"]) <= 180.0
+
+
+def test_each_loader_refuses_the_other_model(trained, trained_fine):
+    assert weights_of(trained_fine, "fine").refine.iterations == 4
+    with pytest.raises(SatsfmError, match="holds a retrieval model, not a fine matcher"):
+        weights_of(trained, "fine")
+    with pytest.raises(SatsfmError, match="holds a fine model, not a retriever"):
+        weights_of(trained_fine)
+
+
+def test_the_learned_backend_refines_each_retrieved_placement_near_it(trained, trained_fine, campus_walk, tmp_path):
+    """With a fine matcher, the hypotheses are the retrieved placements refined: each within the fine
+    window (17.5 m) of one retrieved placement and 45 deg of its heading, ranked by the two logits summed."""
+    learned = LearnedConfig(weights=str(trained))
+    retrieved = crossview_run(campus_walk, tmp_path / "retrieved", dataclasses.replace(CrossviewConfig(),
+                              backend="learned", top_k=3, learned=learned))  # fmt: skip
+    conf = dataclasses.replace(CrossviewConfig(), backend="learned", top_k=3,
+                               learned=dataclasses.replace(learned, fine_weights=str(trained_fine)))  # fmt: skip
+    refined = crossview_run(campus_walk, tmp_path / "refined", conf)
+    for stem, image in refined.images.items():
+        assert len(image.hypotheses) == 3 and not image.status.startswith("retrieval only")
+        scores = [h.score for h in image.hypotheses]
+        assert scores == sorted(scores, reverse=True)
+        for h in image.hypotheses:
+            assert any(math.dist((h.east_m, h.north_m), (r.east_m, r.north_m)) <= 17.5 + 1e-6
+                       and abs((h.heading_deg - r.heading_deg + 180.0) % 360.0 - 180.0) <= 45.0 + 1e-6
+                       for r in retrieved.images[stem].hypotheses)  # fmt: skip

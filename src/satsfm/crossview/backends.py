@@ -120,8 +120,11 @@ def backend_settings(conf: CrossviewConfig) -> dict:
     if conf.satellite_backend == "learned":  # retrained weights in the same folder are other hypotheses
         from satsfm.learned.backend import weights_of
 
-        weights, _ = weights_of(conf.learned.weights)
+        weights = weights_of(conf.learned.weights).weights
         settings["weights_sha1"] = hashlib.sha1(weights.read_bytes()).hexdigest()
+        if conf.learned.fine_weights is not None:
+            fine = weights_of(conf.learned.fine_weights, "fine").weights
+            settings["fine_weights_sha1"] = hashlib.sha1(fine.read_bytes()).hexdigest()
     if conf.with_gps:
         settings["gps"] = asdict(conf.gps)
     return {"simulation": conf.satellite_backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}

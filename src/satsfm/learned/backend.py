@@ -1,6 +1,8 @@
 """The ``learned`` cross-view backend: the trained dense retriever (``satsfm.learned.model``) over the whole
-search area, its best placements at least ``peak_separation_m`` apart as the hypotheses (position, the
-coarse heading, the logit as score), flagged ``retrieval only`` until a fine matcher refines them.
+search area, its best placements at least ``peak_separation_m`` apart; with a trained fine matcher
+(``fine_weights``, ``satsfm.learned.fine``) each refined within ``fine_window_m`` and ``fine_heading_window_deg``
+of it. The hypotheses: those poses, scored by the retriever's logit plus the fine matcher's; without a
+fine matcher the retriever's placements, coarse headings and logits, flagged ``retrieval only``.
 
 The satellite's features and their spectra are computed once per site (before the images are sent to an
 executor); each image's BEV uses its SfM gravity, else its vertical vanishing point, else ``pitch_deg``;
@@ -12,7 +14,9 @@ probability of the placements within ``peak_separation_m`` of the top one. Nothi
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +31,9 @@ from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.errors import SatsfmError
 from satsfm.executor import Executor
+from satsfm.geo.angles import angle_diff_deg
 from satsfm.io.jsonfile import read_json_object
-from satsfm.learned.config import LearnedConfig, RetrievalModelConfig
+from satsfm.learned.config import LearnedConfig, RefineConfig, RetrievalModelConfig
 from satsfm.learned.data import EnuImage, bev_of, enu_image
 from satsfm.settings import from_mapping
 
@@ -44,18 +49,163 @@ def require_torch() -> None:
         raise SatsfmError("the learned backend needs PyTorch: pip install 'satsfm[learned]'") from None
 
 
-def weights_of(path: str | Path | None) -> tuple[Path, RetrievalModelConfig]:
-    """The weights file and model settings of a training run folder (or of its ``model.safetensors``)."""
+@dataclass(frozen=True)
+class Trained:
+    """A training run's model (``satsfm train retrieval|fine``): its weights file and settings."""
+
+    model_name: str
+    weights: Path
+    model: RetrievalModelConfig
+    """The dense stage's settings (the retriever's, or the fine matcher's first stage)."""
+    refine: RefineConfig
+    """The fine matcher's refinement (unused by the retriever)."""
+
+    def load(self, conf: LearnedConfig) -> Any:
+        """The network, in evaluation mode on ``conf.device``, torch held to ``conf.threads``."""
+        import torch
+        from safetensors.torch import load_file
+
+        from satsfm.learned.fine import FineMatcher
+        from satsfm.learned.model import Retriever
+
+        torch.set_num_threads(conf.threads)
+        dense = dataclasses.replace(self.model, pretrained=False)  # its weights come next
+        network = Retriever(dense) if self.model_name == "retrieval" else FineMatcher(dense, self.refine)
+        network.load_state_dict(load_file(self.weights, device=conf.device))
+        return network.to(conf.device).eval()
+
+
+def weights_of(path: str | Path | None, model_name: str = "retrieval") -> Trained:
+    """The model of a training run folder (or of its ``model.safetensors``) of the model named; a one-line
+    error for a run of the other model."""
+    flag, what = ("--weights", "retriever") if model_name == "retrieval" else ("--fine-weights", "fine matcher")
     if path is None:
-        raise SatsfmError("the learned backend needs trained weights: --weights RUN (satsfm train retrieval)")
+        raise SatsfmError(f"the learned backend needs trained weights: {flag} RUN (satsfm train {model_name})")
     path = Path(path)
     run = path if path.is_dir() else path.parent
     weights = run / "model.safetensors" if path.is_dir() else path
     if not weights.is_file() or not (run / "config.json").is_file():
-        raise SatsfmError(f"no trained retriever at {path} (needs model.safetensors and config.json)")
+        raise SatsfmError(f"no trained {what} at {path} (needs model.safetensors and config.json)")
     record = read_json_object(run / "config.json")
-    model = from_mapping(RetrievalModelConfig, record.get("train", {}).get("model", {}), "model")
-    return weights, model
+    trained = record.get("model_name", "retrieval")
+    if trained != model_name:
+        raise SatsfmError(f"{path} holds a {trained} model, not a {what} (satsfm train {model_name})")
+    train = record.get("train", {})
+    model = from_mapping(RetrievalModelConfig, train.get("model", {}), "model")
+    return Trained(model_name, weights, model, from_mapping(RefineConfig, train.get("refine", {}), "refine"))
+
+
+def dense_of(network: Any) -> Any:
+    """The network's dense stage (a ``Retriever``): the retriever itself, or the fine matcher's first."""
+    from satsfm.learned.fine import FineMatcher
+
+    return network.dense if isinstance(network, FineMatcher) else network
+
+
+@dataclass(frozen=True)
+class Embedded:
+    """A site's satellite as one model sees it: the ENU image, its features ``(1, D, H, W)`` and their
+    spectra (``model.SatelliteSpectra``), and which feature pixels lie on a raster ``(H, W)``."""
+
+    site: str
+    image: EnuImage
+    features: Any
+    spectra: Any
+    on_raster: np.ndarray
+
+
+def embed(network: Any, trained: Trained, area: SearchArea, device: str) -> Embedded:
+    """The area's satellite as the network sees it."""
+    import torch
+
+    from satsfm.learned.model import SatelliteSpectra, template_radius
+
+    image = enu_image(area, trained.model.resolution_m)
+    with torch.no_grad():
+        rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(device)
+        features = dense_of(network).satellite_encoder(rgb)
+        spectra = SatelliteSpectra.of(features, template_radius(trained.model))
+    h, w = features.shape[2:]
+    on_raster = cv2.resize(image.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
+                           interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
+    return Embedded(str(area.site_root), image, features, spectra, on_raster)
+
+
+@dataclass(frozen=True)
+class View:
+    """A query's image undistorted (BGR ``(H, W, 3)``), its pinhole ``K``, its pitch and roll (deg) and
+    what was assumed to get them."""
+
+    image: np.ndarray
+    K: np.ndarray
+    pitch_deg: float
+    roll_deg: float
+    notes: tuple[str, ...]
+
+
+def query_view(query: Query, conf: LearnedConfig, seed: int) -> View | None:
+    """The query's view: its camera as the query has it, else a pinhole of ``unknown_hfov_deg``; its SfM
+    gravity, else its vertical vanishing point, else ``pitch_deg``; None when it cannot be read."""
+    image = read_bgr(query.image_path)
+    if image is None:
+        return None
+    notes = []
+    if query.intrinsics is None:
+        height, width = image.shape[:2]
+        K = pinhole(width, height, conf.unknown_hfov_deg)
+        notes.append(f"no intrinsics: hfov {conf.unknown_hfov_deg:g} deg assumed")
+    else:
+        image, K = undistorted(image, query.intrinsics)
+    if query.gravity_pitch_roll_deg is not None:
+        pitch, roll = query.gravity_pitch_roll_deg
+    elif (up := vertical(image, K, seed)) is not None:
+        pitch, roll = up
+        notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
+    else:
+        pitch, roll = conf.pitch_deg, 0.0
+        notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")
+    return View(image, K, pitch, roll, tuple(notes))
+
+
+def bev_features(network: Any, trained: Trained, view: View, device: str) -> Any:
+    """The view's BEV features with their ground channel (``Retriever.bev_features``) ``(1, D + 1, h, w)``."""
+    import torch
+
+    model = trained.model
+    bev, valid = bev_of(view.image, view.K, view.pitch_deg, view.roll_deg, model.camera_height_m, model)
+    with torch.no_grad():
+        rgb = torch.from_numpy(bev).permute(2, 0, 1)[None].to(device)
+        return dense_of(network).bev_features(rgb, torch.from_numpy(valid)[None].to(device))
+
+
+def feature_enu_m(image: EnuImage, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) of the centres of a feature map's pixels ``shape`` on an ENU image (4 image pixels
+    a feature pixel), ``(H, W)`` each."""
+    rows, cols = np.indices(shape)
+    step = 4
+    east = image.east_min_m + (cols * step + step / 2) * image.resolution_m
+    north = image.north_max_m - (rows * step + step / 2) * image.resolution_m
+    return east, north
+
+
+def fine_poses(fine: Any, embedded: Embedded, features: Any,
+               allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The fine matcher's poses for BEV features ``(1, D + 1, h, w)``, one per search window ``allowed``
+    ``(N, headings, H, W)`` (bool): the refined poses and their starts (the dense best in the window), east,
+    north and heading (m, m, deg) ``(N, 3)`` each, and the dense logit of each start ``(N,)``."""
+    import torch
+
+    with torch.no_grad():
+        logits = fine.dense_logits(features, embedded.spectra)
+        start, best, pose = fine.match(logits, torch.from_numpy(allowed).to(logits.device), features,
+                                       embedded.features)  # fmt: skip
+
+    def enu(poses: Any) -> np.ndarray:
+        poses = poses.cpu().numpy()
+        at = [embedded.image.enu_from_px(4 * col + 1.5, 4 * row + 1.5) for col, row in poses[:, :2]]
+        return np.column_stack([np.array(at).reshape(-1, 2), poses[:, 2] % 360.0])
+
+    return enu(pose), enu(start), best.cpu().numpy()
 
 
 class LearnedBackend:
@@ -67,98 +217,65 @@ class LearnedBackend:
             raise SatsfmError("learned backend: needs top_k >= 1")
         require_torch()
         self.top_k, self.seed, self.conf = top_k, seed, conf
-        self.weights, self.model_conf = weights_of(conf.weights)
-        self._model: Any = None
-        self._satellite: tuple[str, EnuImage, Any, np.ndarray] | None = None
-        """site, its ENU image, its features' spectra (``model.SatelliteSpectra``) and the feature pixels on
-        a raster ``(H, W)``"""
+        self.trained = {"retrieval": weights_of(conf.weights)}
+        if conf.fine_weights is not None:
+            self.trained["fine"] = weights_of(conf.fine_weights, "fine")
+        self._networks: dict[str, Any] = {}
+        self._embedded: dict[str, Embedded] = {}
 
-    def __getstate__(self) -> dict:  # the network is rebuilt where the backend is sent
-        return {**self.__dict__, "_model": None}
+    def __getstate__(self) -> dict:  # the networks and the embedded satellite are rebuilt where the backend is sent
+        return {**self.__dict__, "_networks": {}, "_embedded": {}}
 
-    def model(self):
-        if self._model is None:
-            import torch
-            from safetensors.torch import load_file
+    def network(self, model_name: str = "retrieval") -> Any:
+        """The retriever, or the fine matcher, loaded once per process."""
+        if model_name not in self._networks:
+            self._networks[model_name] = self.trained[model_name].load(self.conf)
+        return self._networks[model_name]
 
-            from satsfm.learned.model import Retriever
-
-            torch.set_num_threads(self.conf.threads)
-            model = Retriever(dataclasses.replace(self.model_conf, pretrained=False))  # its weights come next
-            model.load_state_dict(load_file(self.weights, device=self.conf.device))
-            self._model = model.to(self.conf.device).eval()
-        return self._model
-
-    def satellite(self, area: SearchArea) -> tuple[EnuImage, Any, np.ndarray]:
-        """The area's ENU satellite image, its features' spectra (``model.SatelliteSpectra``) and which
-        feature pixels lie on a raster ``(H, W)``, computed once per site."""
-        key = str(area.site_root)
-        if self._satellite is None or self._satellite[0] != key:
-            import torch
-
-            from satsfm.learned.model import SatelliteSpectra, template_radius
-
-            image = enu_image(area, self.model_conf.resolution_m)
-            with torch.no_grad():
-                rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(self.conf.device)
-                features = self.model().satellite_encoder(rgb)
-                spectra = SatelliteSpectra.of(features, template_radius(self.model_conf))
-            h, w = features.shape[2:]
-            on_raster = cv2.resize(image.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
-                                   interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
-            self._satellite = (key, image, spectra, on_raster)
-        return self._satellite[1:]
+    def satellite(self, area: SearchArea, model_name: str = "retrieval") -> Embedded:
+        """The area as the retriever (or the fine matcher) sees it, computed once per site."""
+        held = self._embedded.get(model_name)
+        if held is None or held.site != str(area.site_root):
+            held = embed(self.network(model_name), self.trained[model_name], area, self.conf.device)
+            self._embedded[model_name] = held
+        return held
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
                      executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
-        self.satellite(area)
+        for model_name in self.trained:
+            self.satellite(area, model_name)
         return localize_each(self, queries, area, store, executor)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         import torch
 
-        image = read_bgr(query.image_path)
-        if image is None:
+        view = query_view(query, self.conf, self.seed)
+        if view is None:
             return unreadable(query.stem, area)
-        notes = ["retrieval only (no fine matcher yet)"]
-        k = query.intrinsics
-        if k is None:
-            height, width = image.shape[:2]
-            K = pinhole(width, height, self.conf.unknown_hfov_deg)
-            notes.append(f"no intrinsics: hfov {self.conf.unknown_hfov_deg:g} deg assumed")
-        else:
-            image, K = undistorted(image, k)
-        if query.gravity_pitch_roll_deg is not None:
-            pitch, roll = query.gravity_pitch_roll_deg
-        elif (up := vertical(image, K, self.seed)) is not None:
-            pitch, roll = up
-            notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
-        else:
-            pitch, roll = self.conf.pitch_deg, 0.0
-            notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")
-        bev, valid = bev_of(image, K, pitch, roll, self.model_conf.camera_height_m, self.model_conf)
-        satellite, spectra, on_raster = self.satellite(area)
-        model = self.model()
+        retriever, embedded = self.network(), self.satellite(area)
+        features = bev_features(retriever, self.trained["retrieval"], view, self.conf.device)
         with torch.no_grad():
-            bev_rgb = torch.from_numpy(bev).permute(2, 0, 1)[None].to(self.conf.device)
-            templates, counts = model.templates(bev_rgb, torch.from_numpy(valid)[None].to(self.conf.device))
-            logits = model.scores(spectra, templates, counts)[0].cpu().numpy()
-        return self._hypotheses(query.stem, logits, on_raster, satellite, area, pitch, notes)
+            templates, counts = retriever.heading_templates(features)
+            logits = retriever.scores(embedded.spectra, templates, counts)[0].cpu().numpy()
+        hyps, confidence = self._placements(logits, embedded, area)
+        notes = list(view.notes)
+        if "fine" in self.trained:
+            hyps = self._refined(hyps, view, area)
+        else:
+            notes.insert(0, "retrieval only (no fine matcher)")
+        return ImageHypotheses(query.stem, tuple(hyps), view.pitch_deg, "; ".join(notes), confidence)
 
-    def _hypotheses(self, stem: str, logits: np.ndarray, on_raster: np.ndarray, satellite: EnuImage,
-                    area: SearchArea, pitch_deg: float, notes: list[str]) -> ImageHypotheses:  # fmt: skip
-        """The best placements ``peak_separation_m`` apart of logits ``(headings, H, W)``, over the
-        feature pixels ``on_raster`` ``(H, W)``."""
-        headings = logits.shape[0]
+    def _placements(self, logits: np.ndarray, embedded: Embedded, area: SearchArea) -> tuple[list[Hypothesis], float]:
+        """The best placements ``peak_separation_m`` apart of logits ``(headings, H, W)``, over the feature
+        pixels on a raster, and the confidence of the first: the softmax probability of the placements
+        within ``peak_separation_m`` of it."""
+        headings, on_raster = logits.shape[0], embedded.on_raster
         best, best_heading = logits.max(axis=0), logits.argmax(axis=0)
         # each placement's probability, its headings summed, of the softmax over the placements on the raster
         log_sum = best + np.log(np.exp(logits - best).sum(axis=0))
         probability = np.where(on_raster, np.exp(log_sum - log_sum[on_raster].max()), 0.0)
         probability /= probability.sum()
-        rows, cols = np.indices(best.shape)
-        step = 4  # image pixels per feature pixel
-        east = satellite.east_min_m + (cols * step + step / 2) * satellite.resolution_m
-        north = satellite.north_max_m - (rows * step + step / 2) * satellite.resolution_m
+        east, north = feature_enu_m(embedded.image, best.shape)
         free = on_raster.copy()
         hyps: list[Hypothesis] = []
         confidence = 0.0
@@ -170,4 +287,29 @@ class LearnedBackend:
             hyps.append(area.hypothesis(float(east[i, j]), float(north[i, j]), float(best_heading[i, j]) * 360.0 /
                                         headings, float(best[i, j]), NAME))  # fmt: skip
             free &= ~near
-        return ImageHypotheses(stem, tuple(hyps), pitch_deg, "; ".join(notes), confidence)
+        return hyps, confidence
+
+    def _refined(self, hyps: list[Hypothesis], view: View, area: SearchArea) -> list[Hypothesis]:
+        """Each retrieved placement refined by the fine matcher within ``fine_window_m`` and
+        ``fine_heading_window_deg`` of it (its dense best there, where the refinement would leave the window),
+        scored by the retriever's logit plus the fine matcher's, best first."""
+        fine, embedded = self.network("fine"), self.satellite(area, "fine")
+        features = bev_features(fine, self.trained["fine"], view, self.conf.device)
+        headings = self.trained["fine"].model.headings
+        east, north = feature_enu_m(embedded.image, embedded.on_raster.shape)
+        heading_deg = np.arange(headings) * 360.0 / headings
+        allowed = np.zeros((len(hyps), headings, *embedded.on_raster.shape), bool)
+        for k, h in enumerate(hyps):
+            near = (np.hypot(east - h.east_m, north - h.north_m) <= self.conf.fine_window_m) & embedded.on_raster
+            turn = np.abs(angle_diff_deg(heading_deg, h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
+            allowed[k] = near[None] & turn[:, None, None]
+        poses, starts, logits = fine_poses(fine, embedded, features, allowed)
+        refined = []
+        for pose, start, logit, h in zip(poses, starts, logits, hyps, strict=True):
+            inside = (
+                math.dist(pose[:2], (h.east_m, h.north_m)) <= self.conf.fine_window_m
+                and abs(angle_diff_deg(pose[2], h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
+            )
+            e, n, t = pose if inside else start  # a refinement that left its window is not trusted
+            refined.append(area.hypothesis(float(e), float(n), float(t), h.score + float(logit), NAME))
+        return sorted(refined, key=lambda h: -h.score)

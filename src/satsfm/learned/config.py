@@ -1,6 +1,6 @@
-"""Settings of the learned retriever: the model, its training (with the ``cpu-tiny`` and ``gpu-full``
-presets) and its use as a cross-view backend. Torch-free, so that the command line and the run's
-``config.toml`` know them on the core install."""
+"""Settings of the learned models (the dense retriever and the fine matcher), their training (with the
+``cpu-tiny`` and ``gpu-full`` presets) and their use as a cross-view backend. Torch-free, so that the
+command line and the run's ``config.toml`` know them on the core install."""
 
 from __future__ import annotations
 
@@ -56,8 +56,45 @@ class RetrievalModelConfig:
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """The fine matcher's recurrent refinement (``satsfm.learned.fine``): from a start pose, each iteration
+    looks up the correlation of the BEV's features with the satellite's at a grid of shifts and turns about
+    the current pose, and the pose moves to its peak plus a GRU's correction (east, north, heading)."""
+
+    iterations: int = 4
+    """Refinement steps."""
+    lookup_radius_px: int = 2
+    """The look-up's shifts reach this many feature pixels either way (per axis), a pixel apart ..."""
+    lookup_heading_step_deg: float = 2.0
+    """... at the current heading and this many degrees apart either side of it ..."""
+    lookup_headings: int = 5
+    """... this many headings (odd)."""
+    hidden: int = 64
+    """Width of the GRU's state."""
+    start_jitter_m: float = 3.0
+    """Training: the refinement starts this far (uniform, per axis) from the true position ..."""
+    start_jitter_deg: float = 6.0
+    """... and this far from the true heading (the dense stage's grid is finer than both)."""
+    heading_weight_m_per_deg: float = 0.1
+    """The refinement loss counts a degree of heading error as this many metres."""
+    gamma: float = 0.8
+    """Iteration ``i`` of ``n`` is weighted ``gamma ** (n - 1 - i)`` in the loss (the last counts most)."""
+    weight: float = 1.0
+    """The refinement loss's weight beside the dense stage's NLL."""
+
+    def __post_init__(self) -> None:
+        if self.lookup_radius_px < 1 or self.lookup_headings < 1 or self.lookup_headings % 2 == 0:
+            raise SatsfmError("refine.lookup_radius_px must be >= 1 and refine.lookup_headings odd")
+
+    @property
+    def lookup_points(self) -> int:
+        """Shifts per axis: ``2 lookup_radius_px + 1``."""
+        return 2 * self.lookup_radius_px + 1
+
+
+@dataclass(frozen=True)
 class TrainConfig:
-    """``satsfm train retrieval``: AdamW with a cosine schedule on samples of posed sites (validation on
+    """``satsfm train retrieval|fine``: AdamW with a cosine schedule on samples of posed sites (validation on
     whole sites), checkpoints, metrics and curves in the run folder."""
 
     preset: str = "cpu-tiny"
@@ -92,7 +129,20 @@ class TrainConfig:
     threads: int = 2
     """CPU threads of torch."""
     model: RetrievalModelConfig = field(default_factory=RetrievalModelConfig)
+    """The dense correlation: the retriever itself, or the fine matcher's first stage."""
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    """The fine matcher's refinement (unused by the retriever)."""
 
+
+MODELS = ("retrieval", "fine")
+"""What ``satsfm train`` trains: the dense retriever, or the fine matcher."""
+
+MODEL_DEFAULTS: dict[str, dict] = {
+    "retrieval": {},
+    "fine": {"epochs": 20, "crop_m": 48.0, "crop_jitter_m": 12.0, "model": {"headings": 48}},
+}
+"""Each model's changes to ``TrainConfig``'s defaults, under a preset's: the fine matcher's dense stage
+tries 48 headings (7.5 deg apart), in smaller crops (it searches one cell, not the site)."""
 
 PRESETS: dict[str, dict] = {
     "cpu-tiny": {},
@@ -106,16 +156,30 @@ PRESETS: dict[str, dict] = {
         "model": {"feature_dim": 32},
     },
 }
-"""Each preset's changes to ``TrainConfig``'s defaults (``cpu-tiny`` is the defaults)."""
+"""Each preset's changes to ``TrainConfig``'s defaults (``cpu-tiny`` is the defaults), over a model's
+(``MODEL_DEFAULTS``)."""
+
+FINE_PRESETS: dict[str, dict] = {"gpu-full": {"epochs": 100, "batch_size": 16, "lr": 3.5e-4}}
+"""The fine matcher's own preset values over ``PRESETS``' (``gpu-full``: HC-Net's schedule)."""
 
 
-def preset_config(name: str) -> TrainConfig:
-    """``TrainConfig`` with a preset's values; a one-line error for an unknown preset."""
+def preset_config(name: str, model_name: str = "retrieval") -> TrainConfig:
+    """``TrainConfig`` with a model's defaults and a preset's values over them; a one-line error for an
+    unknown preset or model."""
     if name not in PRESETS:
         raise SatsfmError(f"unknown training preset {name!r} (known: {', '.join(PRESETS)})")
-    changes = dict(PRESETS[name])
-    model = dataclasses.replace(RetrievalModelConfig(), **changes.pop("model", {}))
-    return dataclasses.replace(TrainConfig(), preset=name, model=model, **changes)
+    if model_name not in MODELS:
+        raise SatsfmError(f"unknown model {model_name!r} (known: {', '.join(MODELS)})")
+    layers = [MODEL_DEFAULTS[model_name], PRESETS[name]]
+    if model_name == "fine":
+        layers.append(FINE_PRESETS.get(name, {}))
+    changes: dict = {}
+    model: dict = {}
+    for layer in layers:
+        layer = dict(layer)
+        model.update(layer.pop("model", {}))
+        changes.update(layer)
+    return dataclasses.replace(TrainConfig(), preset=name, model=RetrievalModelConfig(**model), **changes)
 
 
 @dataclass(frozen=True)
@@ -124,6 +188,13 @@ class LearnedConfig:
 
     weights: str | None = None
     """A training run folder (``satsfm train retrieval --out RUN``) or its ``model.safetensors``."""
+    fine_weights: str | None = None
+    """The fine matcher's (``satsfm train fine --out RUN``): each retrieved placement refined near it; without
+    it the hypotheses are retrieval only."""
+    fine_window_m: float = 17.5
+    """The fine matcher searches this far from a retrieved placement ..."""
+    fine_heading_window_deg: float = 45.0
+    """... and this far from its coarse heading."""
     device: str = "cpu"
     """``cpu`` or ``cuda``."""
     threads: int = 1

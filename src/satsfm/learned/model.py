@@ -127,22 +127,25 @@ def template_radius(conf: RetrievalModelConfig) -> int:
     return int(math.ceil(math.hypot(conf.bev_half_width_m, conf.bev_far_m) / conf.feature_resolution_m))
 
 
-def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int], headings: int) -> torch.Tensor:
-    """Where each canvas pixel of the first ``headings`` headings (``conf.headings`` steps round the circle)
-    samples the BEV feature map: ``(headings, T, T, 2)`` in ``grid_sample``'s normalised (x, y)."""
+def canvas_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int], heading_deg: torch.Tensor) -> torch.Tensor:
+    """Where each canvas pixel of each heading ``heading_deg`` ``(N,)`` (clockwise from north) samples the BEV
+    feature map ``bev_shape``: ``(N, T, T, 2)`` in ``grid_sample``'s normalised (x, y), float64."""
     radius, res = template_radius(conf), conf.feature_resolution_m
     h, w = bev_shape
-    offsets = torch.arange(-radius, radius + 1, dtype=torch.float64) * res
+    offsets = torch.arange(-radius, radius + 1, dtype=torch.float64, device=heading_deg.device) * res
     north, east = torch.meshgrid(-offsets, offsets, indexing="ij")  # canvas rows run south, columns east
-    grids = []
-    for r in range(headings):
-        heading = math.radians(r * 360.0 / conf.headings)
-        right = east * math.cos(heading) - north * math.sin(heading)
-        forward = east * math.sin(heading) + north * math.cos(heading)
-        col = (right + conf.bev_half_width_m) / res  # feature pixel edges, 0 .. w
-        row = (conf.bev_far_m - forward) / res
-        grids.append(torch.stack([col / w * 2 - 1, row / h * 2 - 1], -1))
-    return torch.stack(grids).float()
+    heading = torch.deg2rad(heading_deg.double())[:, None, None]
+    right = east * torch.cos(heading) - north * torch.sin(heading)
+    forward = east * torch.sin(heading) + north * torch.cos(heading)
+    col = (right + conf.bev_half_width_m) / res  # feature pixel edges, 0 .. w
+    row = (conf.bev_far_m - forward) / res
+    return torch.stack([col / w * 2 - 1, row / h * 2 - 1], -1)
+
+
+def template_grid(conf: RetrievalModelConfig, bev_shape: tuple[int, int], headings: int) -> torch.Tensor:
+    """``canvas_grid`` of the first ``headings`` headings (``conf.headings`` steps round the circle):
+    ``(headings, T, T, 2)``."""
+    return canvas_grid(conf, bev_shape, torch.arange(headings) * (360.0 / conf.headings)).float()
 
 
 def fft_size(height: int, width: int, radius: int) -> int:
@@ -203,6 +206,19 @@ def correlate(spectra: SatelliteSpectra, templates: torch.Tensor) -> torch.Tenso
                                   -q, dims=(-2, -1)) for q in range(4)], 1)  # fmt: skip
 
 
+def canvases(bev_features: torch.Tensor, grid: torch.Tensor, per_bev: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """BEV features with their ground channel ``(B, D + 1, h, w)`` (``Retriever.bev_features``) sampled on
+    ``per_bev`` canvases each (``grid`` ``(B * per_bev, T, T, 2)``, those of BEV ``b`` at ``b * per_bev ..``):
+    ``(B, per_bev, D, T, T)``, zero off the ground, and the canvas pixels that see ground ``(B, per_bev)``."""
+    batch, dim = bev_features.shape[0], bev_features.shape[1] - 1
+    size = grid.shape[1]
+    both = bev_features.repeat_interleave(per_bev, 0)
+    turned = F.grid_sample(both, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    turned = turned.view(batch, per_bev, dim + 1, size, size)
+    on_ground = (turned[:, :, dim:] > 0.5).to(turned.dtype)
+    return turned[:, :, :dim] * on_ground, on_ground.sum(dim=(2, 3, 4))
+
+
 class Retriever(nn.Module):
     """BEV ``(B, 3, h, w)`` and its ground mask, satellite ``(B, 3, H, W)`` -> heading-placement logits
     ``(B, headings, H/4, W/4)`` (module docstring)."""
@@ -214,26 +230,29 @@ class Retriever(nn.Module):
         self.log_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
         self._grids: dict[tuple[int, int, int], torch.Tensor] = {}
 
+    def bev_features(self, bev: torch.Tensor, bev_valid: torch.Tensor) -> torch.Tensor:
+        """The BEV's features and, as one more channel, which feature pixels see ground:
+        ``(B, D + 1, h / 4, w / 4)``."""
+        features = self.bev_encoder(bev * bev_valid[:, None])
+        mask = F.avg_pool2d(bev_valid[:, None].float(), 4) > 0.5
+        return torch.cat([features, mask.to(features.dtype)], 1)
+
     def templates(self, bev: torch.Tensor, bev_valid: torch.Tensor,
                   every_heading: bool = False) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
         """The BEV's features on each canvas of the first quarter's headings (``correlate`` turns them to the
         others), or with ``every_heading`` of all of them, ``(B, headings', D, T, T)`` (zero off the ground),
         and how many canvas pixels see ground ``(B, headings')``."""
-        features = self.bev_encoder(bev * bev_valid[:, None])
-        batch, dim, h, w = features.shape
-        mask = F.avg_pool2d(bev_valid[:, None].float(), 4) > 0.5
+        return self.heading_templates(self.bev_features(bev, bev_valid), every_heading)
+
+    def heading_templates(self, both: torch.Tensor, every_heading: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """``templates`` of BEV features with their ground channel (``bev_features``)."""
+        batch, h, w = both.shape[0], both.shape[2], both.shape[3]
         headings = self.conf.headings if every_heading else self.conf.headings // 4
         key = (h, w, headings)
         if key not in self._grids:
             self._grids[key] = template_grid(self.conf, (h, w), headings)
-        grid = self._grids[key].to(features.device, features.dtype)
-        size = grid.shape[1]
-        grid = grid.repeat(batch, 1, 1, 1)
-        both = torch.cat([features, mask.float()], 1).repeat_interleave(headings, 0)
-        turned = F.grid_sample(both, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        turned = turned.view(batch, headings, dim + 1, size, size)
-        on_ground = (turned[:, :, dim:] > 0.5).float()
-        return turned[:, :, :dim] * on_ground, on_ground.sum(dim=(2, 3, 4))
+        grid = self._grids[key].to(both.device, both.dtype)
+        return canvases(both, grid.repeat(batch, 1, 1, 1), headings)
 
     def scores(self, satellite: torch.Tensor | SatelliteSpectra, templates: torch.Tensor,
                counts: torch.Tensor) -> torch.Tensor:  # fmt: skip
