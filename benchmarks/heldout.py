@@ -18,13 +18,13 @@ away), for the ``gps`` backends:
 
 With ``--retrieval RUN`` it measures the cross-view stage alone instead (no SfM: EXIF cameras, vanishing
 points), the learned retriever trained in ``RUN`` beside the classical matcher on the same blind sites:
-recall@1 and @5 of a cell holding the camera and the share whose best right hypothesis' heading is within
-22.5 deg (``satsfm.evaluation.retrieval``), and seconds per image:
+recall@1 and @5 of a cell holding the camera, the share whose best right hypothesis' heading is within
+22.5 deg (``satsfm.evaluation.retrieval``), the share whose top-1 lies within 5 m, and seconds per image:
 
     python benchmarks/heldout.py --retrieval RUN --only campus degraded-4 --results benchmarks/results/retrieval.md
 
 With ``--retrieval RUN --fine FINE`` the learned backend refines each retrieved placement with the fine
-matcher trained in ``FINE``, and the rows add the top-1 within 5 m. With ``--fine FINE`` alone it measures
+matcher trained in ``FINE``. Both give the top-1 within 5 m too. With ``--fine FINE`` alone it measures
 the fine matcher given the right cell (the 70 m cell of the site's tiling whose centre is nearest the
 camera, its bounding box in ENU; every heading searched): the median position and heading error of the
 refined pose and of the dense stage's start, and the share within 1, 2 and 5 m:
@@ -70,7 +70,7 @@ COLUMNS = {
 RETRIEVAL_COLUMNS = {
     "scenario": "scenario", "backend": "backend", "images": "images", "recall_at_1": "recall@1",
     "recall_at_5": "recall@5", "heading_within": "best right cell's heading within 22.5 deg",
-    "s_per_image": "s / image",
+    "top1_within_5m": "top-1 within 5 m", "s_per_image": "s / image",
 }  # fmt: skip
 FINE_COLUMNS = {
     "scenario": "scenario", "images": "images", "median_m": "median m", "median_deg": "median deg",
@@ -242,8 +242,7 @@ def main() -> None:
     header = (f"{what}, {kind} seed {args.seed}, truth-free (reference/ and site.json "
               f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images{gps}; commit {commit}"
               f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
-    columns = (dict(RETRIEVAL_COLUMNS, top1_within_5m="top-1 within 5 m") if args.retrieval and args.fine
-               else RETRIEVAL_COLUMNS if args.retrieval else FINE_COLUMNS if args.fine else COLUMNS)  # fmt: skip
+    columns = RETRIEVAL_COLUMNS if args.retrieval else FINE_COLUMNS if args.fine else COLUMNS
     text = header + "\n\n" + table(rows, columns) + "\n"
     print(text)
     if args.results:

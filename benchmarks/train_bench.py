@@ -5,10 +5,12 @@ image on one core, and the process's peak memory). Writes the table to ``--resul
 
 Run by hand (not a test), on a machine otherwise idle:
 
-    python benchmarks/train_bench.py [--out DIR] [--campus 100-107] [--degraded 108-115]
+    python benchmarks/train_bench.py [--out DIR] [--campus 100-107] [--degraded 108-115] [--model fine]
                                      [--results benchmarks/results/train.md]
 
-The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``.
+The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``. ``--model fine``
+trains the fine matcher into ``DIR/fine`` instead and times the inference of the retriever already in
+``DIR/run`` with its top 5 refined (``--inference-only --fine DIR/fine`` times that alone).
 """
 
 from __future__ import annotations
@@ -41,10 +43,11 @@ def timed(commands: list[list[str]], parallel: int = 1) -> float:
     return time.perf_counter() - t0
 
 
-def inference(run: Path, work: Path) -> tuple[float, float, float, float]:
+def inference(run: Path, work: Path, fine: Path | None = None) -> tuple[float, float, float, float]:
     """Seconds to embed a 420 m search area, seconds per image after it on one thread (each image's pitch
     and roll from its vertical vanishing point, as without SfM; and given, as SfM gives them: a level
-    camera, the cost the same at any pitch), the process's peak MiB."""
+    camera, the cost the same at any pitch), the process's peak MiB; with ``fine``, each image's top 5
+    placements refined by that fine matcher."""
     code = f"""
 import dataclasses, resource, time
 from satsfm.crossview.backends import make_backend
@@ -53,9 +56,13 @@ from satsfm.crossview.pipeline import image_queries, search_area
 from satsfm.io.site import load_site
 from satsfm.learned.config import LearnedConfig
 site = load_site({str(work / "area-420")!r}, require_rasters=True)
-conf = CrossviewConfig(backend="learned", learned=LearnedConfig(weights={str(run)!r}, threads=1))
+fine = {None if fine is None else str(fine)!r}
+conf = CrossviewConfig(backend="learned", learned=LearnedConfig(weights={str(run)!r}, fine_weights=fine, threads=1))
 backend, area = make_backend(conf), search_area(site, conf)
-t0 = time.perf_counter(); backend.satellite(area); embed = time.perf_counter() - t0
+t0 = time.perf_counter()
+for model_name in backend.trained:
+    backend.satellite(area, model_name)
+embed = time.perf_counter() - t0
 queries = image_queries(site)
 t0 = time.perf_counter()
 for q in queries:
@@ -83,6 +90,8 @@ def main() -> None:
     parser.add_argument("--campus", default="100-107", help="campus seeds (tuning seeds only)")
     parser.add_argument("--degraded", default="108-115", help="degraded --step 4 seeds")
     parser.add_argument("--results", type=Path)
+    parser.add_argument("--model", choices=("retrieval", "fine"), default="retrieval", help="which model to train")
+    parser.add_argument("--fine", type=Path, help="with --inference-only: refine with the fine matcher trained here")
     parser.add_argument(
         "--inference-only",
         action="store_true",
@@ -90,9 +99,10 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.inference_only:
-        embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out)
+        embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out, args.fine)
+        refined = f" --fine {args.fine}`, the top 5 refined by the fine matcher" if args.fine else "`"
         text = (f"Inference remeasured at commit {_commit()}, {time.strftime('%Y-%m-%d')} "
-                f"(`python benchmarks/train_bench.py --inference-only`): embedding {embed_s:.1f} s, per image "
+                f"(`python benchmarks/train_bench.py --inference-only{refined}): embedding {embed_s:.1f} s, per image "
                 f"{per_image_s:.2f} s with the vanishing point, {gravity_s:.2f} s with pitch and roll given, "
                 f"peak memory {peak_mib:.0f} MiB.\n")  # fmt: skip
         print(text)
@@ -107,28 +117,31 @@ def main() -> None:
             commands.append([*SATSFM, "synth", scenario, *extra, "--seed", str(seed),
                              "--out", str(sites / f"{scenario}-{seed}")])  # fmt: skip
     data_s = timed(commands, parallel=2)
-    train_s = timed([[*SATSFM, "train", "retrieval", "--sites", str(sites), "--out", str(args.out / "run"),
+    run_dir = args.out / ("run" if args.model == "retrieval" else "fine")
+    train_s = timed([[*SATSFM, "train", args.model, "--sites", str(sites), "--out", str(run_dir),
                       "--preset", "cpu-tiny"]])  # fmt: skip
-    with (args.out / "run" / "metrics.csv").open() as f:
+    with (run_dir / "metrics.csv").open() as f:
         last = list(csv.DictReader(f))[-1]
-    crop_m = json.loads((args.out / "run" / "config.json").read_text())["train"]["crop_m"]
+    crop_m = json.loads((run_dir / "config.json").read_text())["train"]["crop_m"]
     timed([[*SATSFM, "synth", "campus", "--seed", "110", "--images", "10", "--half-extent", "210",
             "--out", str(args.out / "area-420")]])  # fmt: skip
-    embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out)
+    fine = run_dir if args.model == "fine" else None
+    embed_s, per_image_s, gravity_s, peak_mib = inference(args.out / "run", args.out, fine)
+    what, target = ("retriever", "0.2") if fine is None else ("fine matcher", "1, its top 5 refined")
     commit = _commit()
     text = "\n".join([
-        f"The learned retriever's cost, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}); commit "
+        f"The learned {what}'s cost, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}); commit "
         f"{commit}, {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/train_bench.py`.",
         "",
         "| step | seconds |",
         "|---|---|",
         f"| training collection: {len(commands)} sites (campus {args.campus}, degraded step 4 {args.degraded}) "
         f"| {data_s:.0f} |",
-        f"| `satsfm train retrieval --preset cpu-tiny` ({last['epoch']} epochs, {last['steps']} steps) "
+        f"| `satsfm train {args.model} --preset cpu-tiny` ({last['epoch']} epochs, {last['steps']} steps) "
         f"| {train_s:.0f} |",
         f"| both (target <= 1800) | {data_s + train_s:.0f} |",
         f"| embedding a 420 m search area (once per site) | {embed_s:.1f} |",
-        f"| inference per image, one core, after it (target <= 0.2): pitch and roll from the vanishing point "
+        f"| inference per image, one core, after it (target <= {target}): pitch and roll from the vanishing point "
         f"| {per_image_s:.2f} |",
         f"| ... pitch and roll given (SfM's gravity) | {gravity_s:.2f} |",
         "",
