@@ -30,15 +30,12 @@ class Update(nn.Module):
     (``peak``: its best shift and turn, to a fraction of a step) plus the GRU's correction (zero at the start
     of training)."""
 
-    shifts: torch.Tensor
     turns: torch.Tensor
     step: torch.Tensor
+    scale: torch.Tensor
 
     def __init__(self, conf: RefineConfig) -> None:
         super().__init__()
-        reach = torch.arange(-conf.lookup_radius_px, conf.lookup_radius_px + 1, dtype=torch.float32)
-        rows, cols = torch.meshgrid(reach, reach, indexing="ij")
-        self.register_buffer("shifts", torch.stack([cols.flatten(), rows.flatten()], -1), persistent=False)
         half = conf.lookup_headings // 2
         self.register_buffer("turns", torch.arange(-half, half + 1) * conf.lookup_heading_step_deg, persistent=False)
         self.register_buffer("step", torch.tensor([1.0, 1.0, conf.lookup_heading_step_deg]), persistent=False)
