@@ -131,7 +131,8 @@ def main() -> None:
     commit = _commit()
     text = "\n".join([
         f"The learned {what}'s cost, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}); commit "
-        f"{commit}, {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/train_bench.py`.",
+        f"{commit}, {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/train_bench.py"
+        f"{'' if fine is None else ' --model fine'}`.",
         "",
         "| step | seconds |",
         "|---|---|",
