@@ -31,6 +31,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from satsfm.errors import SatsfmError
+from satsfm.geo.angles import angle_diff_deg
 from satsfm.io.atomic import write_whole
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.learned.config import MODELS, TrainConfig
@@ -60,9 +61,7 @@ def batch_tensors(samples: Sequence[Sample], device: str) -> dict[str, torch.Ten
 
 
 def build(model_name: str, conf: TrainConfig) -> Retriever | FineMatcher:
-    """A new network of the model named (``MODELS``)."""
-    if model_name not in MODELS:
-        raise SatsfmError(f"unknown model {model_name!r} (known: {', '.join(MODELS)})")
+    """A new network of the model named (one of ``MODELS``)."""
     return Retriever(conf.model) if model_name == "retrieval" else FineMatcher(conf.model, conf.refine)
 
 
@@ -183,7 +182,8 @@ def train(model_name: str, site_dirs: Sequence[str | Path], out: str | Path, con
             chosen = order[step * conf.batch_size : (step + 1) * conf.batch_size]
             samples = [train_sites[items[c][0]].sample(items[c][1], conf, rng) for c in chosen]
             batch = batch_tensors(samples, conf.device)
-            batch["start"] = start_poses(batch, conf, rng)
+            if isinstance(model, FineMatcher):
+                batch["start"] = start_poses(batch, conf, rng)
             loss, _ = loss_of(model, batch, conf)
             optimizer.zero_grad()
             loss.backward()
@@ -222,7 +222,8 @@ def evaluate(model: Retriever | FineMatcher, samples: Sequence[Sample], conf: Tr
     degrees: list[np.ndarray] = []
     for start in range(0, len(samples), conf.batch_size):
         batch = batch_tensors(samples[start : start + conf.batch_size], conf.device)
-        batch["start"] = start_poses(batch, conf, rng)
+        if isinstance(model, FineMatcher):
+            batch["start"] = start_poses(batch, conf, rng)
         loss, logits = loss_of(model, batch, conf)
         losses.append(loss.item() * len(batch["bev"]))
         hits.extend(within(logits, batch, conf.model.feature_resolution_m))
@@ -253,7 +254,7 @@ def _refined_errors(
     truth = torch.stack([batch["col_feature"], batch["row_feature"], batch["heading_deg"]], -1)
     error = (pose - truth).cpu().numpy()
     metres = np.hypot(error[:, 0], error[:, 1]) * conf.model.feature_resolution_m
-    return metres, np.abs((error[:, 2] + 180.0) % 360.0 - 180.0)
+    return metres, np.abs(angle_diff_deg(error[:, 2], 0.0))
 
 
 def _append_metrics(path: Path, row: dict) -> None:
