@@ -28,6 +28,7 @@ RUN_ALIASES = {
     "sfm.num_threads": ("--threads",),
     "crossview.learned.weights": ("--weights",),
     "crossview.learned.fine_weights": ("--fine-weights",),
+    "crossview.ensemble.calibration": ("--score-calibration",),
     **{f"crossview.simulated.{name}": (f"--sim-{name.replace('_', '-')}",)
        for name in ("outlier_rate", "doppel_rate", "sigma_m", "sigma_deg", "topk_recall")},
 }  # fmt: skip
@@ -145,6 +146,20 @@ def _cmd_train(args: argparse.Namespace, conf: Any) -> int:
     weights = train(args.model_name, sites, args.out, conf, resume=args.resume)
     what = "retriever" if args.model_name == "retrieval" else "fine matcher"
     print(f"{what} trained on {len(sites)} sites: {weights}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace, conf: Any) -> int:
+    from satsfm.learned.backend import require_torch
+
+    require_torch()
+    from satsfm.learned.calibrate import calibrate
+
+    if not args.sites:
+        raise SatsfmError("satsfm calibrate needs --sites DIR [DIR ...] (posed sites: reference/ as labels)")
+    sites = [site for d in args.sites for site in _site_folders(d)]
+    path = calibrate(sites, args.out, conf)
+    print(f"scores of the ensemble's backends calibrated on {len(sites)} sites: {path}")
     return 0
 
 
@@ -280,7 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="batch folder: OUT/<site>/ per site, the leaderboard beside them")
 
     p = _subcommand(sub, "demo", "synthesize the campus scenario, run everything on it, write the report", _cmd_demo)
-    configured.append((p, DemoConfig, {"run.crossview.backend": ("--backend",), "half_extent_m": ("--half-extent",)}))
+    models = ("crossview.backend", "crossview.learned.weights", "crossview.learned.fine_weights",
+              "crossview.ensemble.calibration")  # fmt: skip
+    configured.append((p, DemoConfig, {**{f"run.{k}": RUN_ALIASES[k] for k in models},
+                                       "half_extent_m": ("--half-extent",)}))  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("satsfm-demo"), help="demo folder (default ./satsfm-demo)")
 
     p = _subcommand(sub, "sfm", "SfM submodels of a site's ground images (pycolmap), into OUT/sfm/", _cmd_sfm)
@@ -321,6 +339,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sites", type=Path, nargs="+", metavar="DIR", help="posed sites, or folders of them")
     p.add_argument("--out", type=Path, help="training run folder (weights, config, metrics, curves)")
     p.add_argument("--resume", action="store_true", help="go on from the run folder's last finished epoch")
+
+    p = _subcommand(sub, "calibrate", "calibrate the ensemble's backends' scores on posed sites (reference/ the "
+                    "labels): --score-calibration of --backend ensemble", _cmd_calibrate)  # fmt: skip
+    configured.append((p, CrossviewConfig, CROSSVIEW_ALIASES))
+    p.add_argument("--sites", type=Path, nargs="+", metavar="DIR", help="posed sites, or folders of them (not the "
+                   "models' training sites)")  # fmt: skip
+    p.add_argument("--out", type=Path, help="calibration folder (calibration.json, labels, each site's hypotheses)")
 
     p = _subcommand(sub, "evaluate", "the paper's tables and error CDFs of a run folder against reference/",
                     _cmd_evaluate)  # fmt: skip

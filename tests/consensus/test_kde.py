@@ -260,3 +260,22 @@ def test_position_only_hypotheses_pool_with_headed_ones():
     pos = np.linalg.norm(result.similarity.apply(q) - true_p, axis=1)
     print(f"pooled: median {np.median(pos):.2f} m, max {pos.max():.2f} m, confidence {result.confidence:.2f}")
     assert result.reliable and np.median(pos) < 1.5 and pos.max() < 3.0
+
+
+def test_calibrated_probabilities_weigh_pooled_sources_on_one_scale():
+    """Each image has two hypotheses, each the top-1 of its own source: the truth (3 m noise) and a
+    look-alike place 40 m east of it. By rank they tie; the calibrated probabilities decide, relative to
+    the image's most probable, whichever way they point."""
+    rng = np.random.default_rng(4)
+    q, alpha = _walk(30, rng)
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
+    en = np.stack([true_p + rng.normal(0, 3.0, true_p.shape), true_p + [40.0, 0.0]], axis=1)
+    hd = wrap_deg(np.stack([true_h + rng.normal(0, 5.0, 30), true_h], axis=1))
+    rank = np.zeros((30, 2), int)
+    for probability, east_m in (([0.6, 0.2], 0.0), ([0.15, 0.45], 40.0)):
+        hyps = Hypotheses(en, hd, rank=rank, probability=np.tile(probability, (30, 1)))
+        weights = hyps.prior_weight(0.8)
+        assert np.allclose(weights.max(axis=1), 1.0) and np.allclose(weights.min(axis=1), 1 / 3)
+        result = consensus(q, alpha, hyps)
+        offset = result.similarity.apply(q) - true_p
+        assert result.reliable and np.abs(np.median(offset, axis=0) - [east_m, 0.0]).max() < 1.5

@@ -1,4 +1,5 @@
-"""Training on posed sites (tiny: few images, one or two epochs) and the trained retriever as a backend."""
+"""Training on posed sites (tiny: few images, one or two epochs), the trained models as backends (``learned``)
+and beside the classical matcher, their scores calibrated (``ensemble``)."""
 
 import csv
 import dataclasses
@@ -11,7 +12,9 @@ import time
 import pytest
 
 from satsfm.cli import main
+from satsfm.crossview.calibration import read_calibration
 from satsfm.crossview.config import CrossviewConfig
+from satsfm.crossview.hypotheses import read_hypotheses
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.errors import SatsfmError
 from satsfm.learned.backend import weights_of
@@ -134,3 +137,36 @@ def test_the_learned_backend_refines_each_retrieved_placement_near_it(trained, t
             assert any(math.dist((h.east_m, h.north_m), (r.east_m, r.north_m)) <= 17.5 + 1e-6
                        and abs((h.heading_deg - r.heading_deg + 180.0) % 360.0 - 180.0) <= 45.0 + 1e-6
                        for r in retrieved.images[stem].hypotheses)  # fmt: skip
+
+
+def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
+    trained, trained_fine, campus_walk, one_camera_walk, tmp_path, capsys
+):
+    """Calibrated on one site (its truth the labels), the ensemble on another ranks each image's
+    hypotheses of both backends by the probability its backend's map gives its score; a calibration of
+    other settings, or none, is refused in one line."""
+    models = ["--weights", str(trained), "--fine-weights", str(trained_fine), "--top-k", "2"]
+    cal = tmp_path / "cal"
+    assert main(["calibrate", "--sites", str(one_camera_walk), "--out", str(cal), *models]) == 0
+    calibration = read_calibration(cal)
+    assert set(calibration.maps) == {"classical", "learned"} and calibration.sites == (one_camera_walk.name,)
+    for score_map in calibration.maps.values():
+        assert list(score_map.probabilities) == sorted(score_map.probabilities) and score_map.hypotheses >= 14
+    with (cal / "labels.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == sum(m.hypotheses for m in calibration.maps.values())
+    run = ["crossview", str(campus_walk), "--out", str(tmp_path / "run"), "--backend", "ensemble"]
+    assert main([*run, "--score-calibration", str(cal), *models]) == 0
+    hyps = read_hypotheses(tmp_path / "run" / "crossview" / "hypotheses.json")
+    assert hyps.backend == "ensemble" and len(hyps.images) == 14
+    for image in hyps.images.values():
+        probabilities = [h.probability for h in image.hypotheses]
+        assert probabilities == sorted(probabilities, reverse=True) and image.confidence == probabilities[0]
+        assert len(image.hypotheses) <= 4 and {h.backend for h in image.hypotheses} == {"classical", "learned"}
+        for h in image.hypotheses:
+            assert h.probability == pytest.approx(calibration.probability(h.backend, h.score))
+    capsys.readouterr()
+    assert main([*run, "--score-calibration", str(cal), *models[:-1], "3"]) == 2
+    assert "fitted with other settings of the classical backend" in capsys.readouterr().err
+    assert main([*run, *models]) == 2
+    assert capsys.readouterr().err.strip().endswith("needs a score calibration (--score-calibration CAL, from satsfm "
+                                                    "calibrate)")  # fmt: skip

@@ -3,10 +3,11 @@
 site's placed cameras back most, not always its top-1.
 
 A collection's photos are taken where its other photos are: hypothesis k of an image at ENU position
-``p_k`` is backed by ``decay ** rank_k * (floor + sum_j exp(-|p_k - c_j|^2 / 2 b^2))``, ``c_j`` the
-placed cameras (status ``aligned`` or ``aligned-registered``), ``b`` the bandwidth, ``decay`` the
-consensus's rank weight; ``floor`` keeps the rank deciding where no placed camera stands near any of
-them. A ``fallback`` hypothesis (a backend's stand-in) is never taken over a real one.
+``p_k`` is backed by ``w_k * (floor + sum_j exp(-|p_k - c_j|^2 / 2 b^2))``, ``c_j`` the placed
+cameras (status ``aligned`` or ``aligned-registered``), ``b`` the bandwidth, ``w_k`` its weight in the
+consensus (``decay ** rank_k``, or its calibrated probability relative to the image's best); ``floor``
+keeps the rank deciding where no placed camera stands near any of them. A ``fallback`` hypothesis (a
+backend's stand-in) is never taken over a real one.
 """
 
 from __future__ import annotations
@@ -53,6 +54,6 @@ def pick_hypothesis(hyps: Hypotheses, placed_en_m: np.ndarray, rank_weight_decay
     placed_en_m = np.asarray(placed_en_m, float).reshape(-1, 2)
     d2 = ((en[real, None, :] - placed_en_m[None]) ** 2).sum(axis=-1)  # (K_real, M)
     near = np.exp(-d2 / (2 * conf.bandwidth_m**2)).sum(axis=1)
-    backing = rank_weight_decay ** hyps.ranks[0, real] * (conf.floor + near)
+    backing = hyps.prior_weight(rank_weight_decay)[0, real] * (conf.floor + near)
     best = int(np.argmax(backing))
     return Pick(int(np.flatnonzero(real)[best]), float(backing[best] / backing.sum()), float(near[best]))

@@ -42,25 +42,28 @@ class ImagePose:
 
 def hypothesis_arrays(hyps: HypothesisSet, stems: list[str]) -> Hypotheses:
     """The hypotheses of ``stems`` as arrays for the consensus (NaN where an image has fewer), each
-    ranked among its own source's; a ``fallback`` hypothesis (a backend's stand-in for an image it could
-    not localise) casts no vote."""
+    ranked among its own source's (the calibrated ones, an ``ensemble``'s, all one source); a ``fallback``
+    hypothesis (a backend's stand-in for an image it could not localise) casts no vote."""
     k = max((len(hyps.images[s].hypotheses) for s in stems if s in hyps.images), default=1)
     en = np.full((len(stems), k, 2), np.nan)
     hd = np.full((len(stems), k), np.nan)
     sigma = np.zeros((len(stems), k))
     rank = np.zeros((len(stems), k), int)
+    probability = np.full((len(stems), k), np.nan)
     for i, stem in enumerate(stems):
         im = hyps.images.get(stem)
         seen: Counter[str] = Counter()
         for j, h in enumerate(im.hypotheses if im else ()):
-            rank[i, j] = seen[h.backend]
-            seen[h.backend] += 1
+            source = h.backend if h.probability is None else "calibrated"
+            rank[i, j] = seen[source]
+            seen[source] += 1
             if h.backend == FALLBACK_BACKEND:
                 continue
             en[i, j] = (h.east_m, h.north_m)
             hd[i, j] = np.nan if h.heading_deg is None else h.heading_deg
             sigma[i, j] = h.sigma_m
-    return Hypotheses(en, hd, sigma, rank)
+            probability[i, j] = np.nan if h.probability is None else h.probability
+    return Hypotheses(en, hd, sigma, rank, probability)
 
 
 def _enu_from_level(part: AlignedPart, z_level: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

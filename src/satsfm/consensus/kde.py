@@ -22,6 +22,10 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
 
+Hypothesis k of image i votes with weight ``w_ik = rank_weight_decay ** rank_ik``, its rank among its
+source's, or, where its score is calibrated (the ``ensemble``), its probability over that of its image's
+most probable hypothesis (``Hypotheses.prior_weight``), scaled by its kernel as below.
+
 Position-only hypotheses (a phone's GPS: no heading, NaN in ``heading_deg``) cast no rotation vote of
 their own: pairs of them across images vote ``phi = b(p_jl - p_ik) - b(q_j - q_i)`` (``b`` the bearing,
 clockwise from north), each pair weighted by how well its baseline fixes the direction, their total
@@ -75,7 +79,8 @@ class ConsensusConfig:
     refine_iterations: int = 3
     """Rounds of the least-squares refinement with the inliers chosen anew."""
     rank_weight_decay: float = 0.8
-    """Hypothesis k (0 = top-1) votes with weight ``decay ** k``."""
+    """Hypothesis k (0 = top-1) of a source votes with weight ``decay ** k`` (a calibrated one by its
+    probability: ``Hypotheses.prior_weight``)."""
     sigma_reach: float = 3.0
     """A hypothesis with a stated uncertainty ``u`` is within reach of any threshold ``d`` at
     ``max(d, sigma_reach * u)``."""
@@ -94,6 +99,9 @@ class Hypotheses:
     rank: np.ndarray | None = None
     """(N, K) rank of each hypothesis among those of its source (weight ``rank_weight_decay ** rank``);
     None: the column index."""
+    probability: np.ndarray | None = None
+    """(N, K) calibrated chance of each hypothesis to lie within 5 m (the ``ensemble``), NaN (or None for
+    all) where its backend's scores are not calibrated."""
 
     @property
     def sigma(self) -> np.ndarray:
@@ -104,9 +112,25 @@ class Hypotheses:
         n, k = self.heading_deg.shape
         return np.broadcast_to(np.arange(k), (n, k)) if self.rank is None else np.asarray(self.rank)
 
+    @property
+    def probabilities(self) -> np.ndarray:
+        n, k = self.heading_deg.shape
+        return np.full((n, k), np.nan) if self.probability is None else np.asarray(self.probability, float)
+
+    def prior_weight(self, rank_weight_decay: float) -> np.ndarray:
+        """(N, K) each hypothesis' weight before any geometry: its calibrated probability over that of its
+        image's most probable one where it has one (so the weights of an image's pooled sources are on one
+        scale), else ``rank_weight_decay ** rank``."""
+        probability = self.probabilities
+        calibrated = np.isfinite(probability)
+        best = np.max(np.where(calibrated, probability, 0.0), axis=1, keepdims=True)
+        relative = np.divide(probability, best, out=np.zeros_like(probability), where=calibrated & (best > 0))
+        return np.where(calibrated, relative, rank_weight_decay ** self.ranks.astype(float))
+
     def rows(self, index: np.ndarray) -> Hypotheses:
         """The hypotheses of the images ``index`` selects."""
-        return Hypotheses(self.east_north_m[index], self.heading_deg[index], self.sigma[index], self.ranks[index])
+        return Hypotheses(self.east_north_m[index], self.heading_deg[index], self.sigma[index], self.ranks[index],
+                          self.probabilities[index])  # fmt: skip
 
     def reach_m(self, threshold_m: float, conf: ConsensusConfig) -> np.ndarray:
         """(N, K) the distance within which each hypothesis is within reach of ``threshold_m``."""
@@ -323,7 +347,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     headed = valid & ~positional
     bw = conf.origin_bandwidth_m
     kernel_m = np.sqrt(bw**2 + hyps.sigma**2)  # (N, K) each hypothesis' kernel
-    rank_w = np.where(valid, conf.rank_weight_decay ** hyps.ranks.astype(float), 0.0)
+    rank_w = np.where(valid, hyps.prior_weight(conf.rank_weight_decay), 0.0)
     weights = rank_w * (bw / kernel_m) ** 2  # in the densities and the least squares
     reach = hyps.reach_m(conf.inlier_delta_m, conf)
     images_with_votes = int(valid.any(axis=1).sum())

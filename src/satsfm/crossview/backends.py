@@ -20,6 +20,7 @@ import numpy as np
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import Cell
+from satsfm.errors import SatsfmError
 from satsfm.executor import Executor, LocalExecutor
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
@@ -113,11 +114,12 @@ def _localize_one(shared: tuple[Backend, SearchArea], query: Query) -> ImageHypo
     return backend.localize(query, area)
 
 
-def backend_settings(conf: CrossviewConfig) -> dict:
-    """What the chosen backend runs with, and whether it is a simulation (recorded with its hypotheses)."""
-    section = conf.backend_conf()
+def part_settings(conf: CrossviewConfig, name: str) -> dict:
+    """What cross-view backend ``name`` runs with under ``conf``: its section, hypotheses per image, seed, and
+    a trained backend's weights by their digest (retrained weights in the same folder are other hypotheses)."""
+    section = getattr(conf, name, None)
     settings = {} if section is None else asdict(section)
-    if conf.satellite_backend == "learned":  # retrained weights in the same folder are other hypotheses
+    if name == "learned":
         from satsfm.learned.backend import weights_of
 
         weights = weights_of(conf.learned.weights).weights
@@ -125,9 +127,32 @@ def backend_settings(conf: CrossviewConfig) -> dict:
         if conf.learned.fine_weights is not None:
             fine = weights_of(conf.learned.fine_weights, "fine").weights
             settings["fine_weights_sha1"] = hashlib.sha1(fine.read_bytes()).hexdigest()
+    return {"top_k": conf.top_k, "seed": conf.seed, **settings}
+
+
+def backend_settings(conf: CrossviewConfig) -> dict:
+    """What the chosen backend runs with, and whether it is a simulation (recorded with its hypotheses);
+    the ``ensemble``'s: each part's and its calibration's digest."""
+    from satsfm.crossview.config import ENSEMBLE_PARTS
+
+    name = conf.satellite_backend
+    if name == "ensemble":
+        from satsfm.crossview.calibration import calibration_path
+
+        if conf.ensemble.calibration is None:
+            raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
+                              "satsfm calibrate)")  # fmt: skip
+        path = calibration_path(conf.ensemble.calibration)
+        if not path.exists():
+            raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
+        settings: dict = {part: part_settings(conf, part) for part in ENSEMBLE_PARTS}
+        settings["calibration_sha1"] = hashlib.sha1(path.read_bytes()).hexdigest()
+        settings = {**asdict(conf.ensemble), **settings, "top_k": conf.top_k, "seed": conf.seed}
+    else:
+        settings = {"top_k": conf.top_k, "seed": conf.seed} if name is None else part_settings(conf, name)
     if conf.with_gps:
         settings["gps"] = asdict(conf.gps)
-    return {"simulation": conf.satellite_backend == "simulated", "top_k": conf.top_k, "seed": conf.seed, **settings}
+    return {"simulation": name == "simulated", **settings}
 
 
 def make_backend(conf: CrossviewConfig) -> Backend | None:
@@ -145,4 +170,8 @@ def make_backend(conf: CrossviewConfig) -> Backend | None:
         from satsfm.learned.backend import LearnedBackend
 
         return LearnedBackend(conf.top_k, conf.seed, conf.learned)
+    if name == "ensemble":
+        from satsfm.crossview.ensemble import EnsembleBackend
+
+        return EnsembleBackend(conf)
     return None

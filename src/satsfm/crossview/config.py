@@ -9,8 +9,10 @@ from satsfm.errors import SatsfmError
 from satsfm.gps.source import GPS_BACKEND, GpsConfig
 from satsfm.learned.config import LearnedConfig
 
-BACKENDS = ("classical", "learned", "simulated")
+BACKENDS = ("classical", "learned", "ensemble", "simulated")
 """The cross-view backends (matching against the satellite); each may be pooled with ``gps``."""
+ENSEMBLE_PARTS = ("classical", "learned")
+"""The backends the ``ensemble`` pools."""
 
 
 @dataclass(frozen=True)
@@ -38,16 +40,27 @@ class SimulatedConfig:
 
 
 @dataclass(frozen=True)
+class EnsembleConfig:
+    """The ``ensemble`` backend (``satsfm.crossview.ensemble``): the ``classical`` and ``learned`` backends,
+    each with its own section's settings, pooled on one scale."""
+
+    calibration: str | None = None
+    """The score calibration ``satsfm calibrate --out CAL`` wrote (``CAL/calibration.json`` or ``CAL``),
+    made with the same settings of both backends."""
+
+
+@dataclass(frozen=True)
 class CrossviewConfig:
     """What the cross-view stage does."""
 
     backend: str = "classical"
     """Which backend makes the hypotheses: ``classical`` (training-free), ``learned`` (a trained retriever,
-    ``satsfm train retrieval``) or ``simulated`` (drawn from the site's truth by ``simulated``'s noise model,
-    labelled as a simulation everywhere); ``gps`` (each photo's EXIF GPS fix alone, no satellite needed),
-    or a cross-view backend pooled with it (``classical+gps``)."""
+    ``satsfm train retrieval``), ``ensemble`` (both, their scores calibrated by ``satsfm calibrate``) or
+    ``simulated`` (drawn from the site's truth by ``simulated``'s noise model, labelled as a simulation
+    everywhere); ``gps`` (each photo's EXIF GPS fix alone, no satellite needed), or a cross-view backend
+    pooled with it (``classical+gps``)."""
     top_k: int = 5
-    """Hypotheses per image."""
+    """Hypotheses per image (the ``ensemble``: of each of its backends)."""
     cell_m: float = 70.0
     """Side of the satellite cells, true ground metres."""
     overlap: float = 0.5
@@ -57,6 +70,7 @@ class CrossviewConfig:
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     simulated: SimulatedConfig = field(default_factory=SimulatedConfig)
     learned: LearnedConfig = field(default_factory=LearnedConfig)
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
 
     @property
@@ -82,7 +96,7 @@ class CrossviewConfig:
         self.gps.validated()
         return self
 
-    def backend_conf(self) -> ClassicalConfig | SimulatedConfig | LearnedConfig | None:
+    def backend_conf(self) -> ClassicalConfig | SimulatedConfig | LearnedConfig | EnsembleConfig | None:
         """The cross-view backend's own settings (None without one)."""
         name = self.satellite_backend
         return getattr(self, name, None) if name in BACKENDS else None

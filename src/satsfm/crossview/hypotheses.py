@@ -3,9 +3,10 @@ WRIVA-CVGL predictions ``OUT/crossview/submission/<site>/<stem>.json``.
 
 A hypothesis is a 3-DoF ground pose: east/north metres in the site's local ENU frame (its origin is
 stored in the file), its lat/lon, a true heading, a score (higher is better; backends say how it is
-scaled), the satellite cell it came from and the backend that made it. A position-only hypothesis (the
-``gps`` source: a phone's fix) has no heading and states its uncertainty. Hypotheses are ranked best
-first; pooled sources (``classical+gps``) keep each source's ranking, one after the other.
+scaled), the satellite cell it came from and the backend that made it; an ``ensemble``'s also carry
+their calibrated probability. A position-only hypothesis (the ``gps`` source: a phone's fix) has no
+heading and states its uncertainty. Hypotheses are ranked best first; pooled sources (``classical+gps``)
+keep each source's ranking, one after the other; an ``ensemble``'s are ranked by their probability.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ class Hypothesis:
     backend: str
     sigma_m: float = 0.0
     """Stated 1-sigma horizontal uncertainty, metres; 0: none stated (cross-view backends)."""
+    probability: float | None = None
+    """Its calibrated chance of lying within 5 m of the camera (the ``ensemble``: its backend's ``score``
+    through ``satsfm calibrate``'s calibration); None: not calibrated."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """Training samples of posed sites, torch-free: the one place of the learned models that reads a site's
 truth, ``reference/`` (each image's pose and camera: the labels) and ``site.json`` (to refuse a held-out
-synthetic site). Frames as ``satsfm.learned.data``."""
+synthetic site), for training and for the score calibration (``satsfm.learned.calibrate``). Frames as
+``satsfm.learned.data``."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from satsfm.crossview.bev import read_bgr, undistorted
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import search_area
 from satsfm.errors import SatsfmError
+from satsfm.geo.enu import LocalEnu
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.jsonfile import read_json_object
-from satsfm.io.site import load_site
+from satsfm.io.site import Site, load_site
 from satsfm.io.wriva import WrivaIntrinsics, read_metadata
 from satsfm.learned.config import RetrievalModelConfig, TrainConfig
 from satsfm.learned.data import bev_of, enu_image
@@ -58,32 +60,46 @@ class Sample:
     heading_deg: float
 
 
+def posed_site(site_dir) -> Site:
+    """A site to learn from: one with ``reference/`` (its labels) that is not a held-out synthetic site;
+    a one-line error otherwise."""
+    site = load_site(site_dir, require_rasters=True)
+    if not site.reference_paths:
+        raise SatsfmError(f"site {site.root} has no reference/: training needs posed images (its labels)")
+    record = site.root / "site.json"
+    if record.exists() and read_json_object(record).get("seed") in HELDOUT_SEEDS:
+        raise SatsfmError(f"site {site.root} is a held-out synthetic site: it measures, it is never trained on")
+    return site
+
+
+def posed_images(site: Site, frame: LocalEnu) -> list[PosedImage]:
+    """The site's images with a full reference pose and intrinsics, placed in ``frame``; a one-line error
+    when none has."""
+    images = []
+    for path in site.image_paths:
+        ref = site.reference_paths.get(path.stem)
+        meta = read_metadata(ref) if ref is not None else None
+        ext = None if meta is None else meta.extrinsics
+        if meta is None or ext is None or not ext.has_orientation or meta.intrinsics is None:
+            continue
+        east, north, _ = frame.enu_from_lla(ext.lat_deg, ext.lon_deg, 0.0)
+        heading, pitch, roll = heading_pitch_roll_from_cam_from_enu(ext.cam_from_enu())
+        images.append(PosedImage(path.stem, path, meta.intrinsics, float(east), float(north), heading, pitch, roll))
+    if not images:
+        raise SatsfmError(f"site {site.root}: no image with a full reference pose and intrinsics")
+    return images
+
+
 class TrainingSite:
     """A posed site (its ``reference/`` the labels): its search area, ENU satellite image and images."""
 
     def __init__(self, site_dir, model: RetrievalModelConfig, max_images: int = 0) -> None:
-        site = load_site(site_dir, require_rasters=True)
-        if not site.reference_paths:
-            raise SatsfmError(f"site {site.root} has no reference/: training needs posed images (its labels)")
-        record = site.root / "site.json"
-        if record.exists() and read_json_object(record).get("seed") in HELDOUT_SEEDS:
-            raise SatsfmError(f"site {site.root} is a held-out synthetic site: it measures, it is never trained on")
+        site = posed_site(site_dir)
         self.name = site.name
         self.area = search_area(site, CrossviewConfig())
         self.satellite = enu_image(self.area, model.resolution_m)
         self.model = model
-        images = []
-        for path in site.image_paths:
-            ref = site.reference_paths.get(path.stem)
-            meta = read_metadata(ref) if ref is not None else None
-            ext = None if meta is None else meta.extrinsics
-            if meta is None or ext is None or not ext.has_orientation or meta.intrinsics is None:
-                continue
-            east, north, _ = self.area.frame.enu_from_lla(ext.lat_deg, ext.lon_deg, 0.0)
-            heading, pitch, roll = heading_pitch_roll_from_cam_from_enu(ext.cam_from_enu())
-            images.append(PosedImage(path.stem, path, meta.intrinsics, float(east), float(north), heading, pitch, roll))
-        if not images:
-            raise SatsfmError(f"site {site.root}: no image with a full reference pose and intrinsics")
+        images = posed_images(site, self.area.frame)
         self.images = images[:max_images] if max_images else images
 
     def sample(self, index: int, conf: TrainConfig, rng: np.random.Generator) -> Sample:

@@ -1,0 +1,100 @@
+"""The ``ensemble`` cross-view backend: the ``classical`` and the ``learned`` backends on every image, their
+hypotheses pooled on one scale.
+
+Each part runs with its own section's settings (``CrossviewConfig.classical``, ``.learned``) and gives up to
+``top_k`` hypotheses; each hypothesis' score goes through that part's map of the score calibration
+(``satsfm.crossview.calibration``, fitted by ``satsfm calibrate`` on posed sites with the same settings) to
+its chance of lying within 5 m of the camera. An image's pooled hypotheses (up to ``2 top_k``) are ranked by
+that probability, keep the part that made them as their ``backend``, and the consensus weighs them by it
+(``consensus.kde.Hypotheses.prior_weight``). The image's pitch is that of its best hypothesis' part, its
+confidence that hypothesis' probability, its status both parts'. A part's fallback (an image it could not
+localise) is dropped; the image is a fallback when both parts give one.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from satsfm.crossview.backends import Backend, Query, SearchArea, part_settings
+from satsfm.crossview.calibration import Calibration, calibration_path, read_calibration
+from satsfm.crossview.classical import ClassicalBackend
+from satsfm.crossview.config import ENSEMBLE_PARTS
+from satsfm.crossview.hypotheses import FALLBACK_BACKEND, ImageHypotheses
+from satsfm.crossview.store import ImageStore
+from satsfm.errors import SatsfmError
+from satsfm.executor import Executor
+
+if TYPE_CHECKING:
+    from satsfm.crossview.config import CrossviewConfig
+
+NAME = "ensemble"
+_LOCATION_KEYS = ("weights", "fine_weights", "device", "threads")
+"""Settings that say where a part's weights lie or how it runs, not what it computes: a calibration made
+with the weights elsewhere (their digests are compared) or on another device still holds."""
+
+
+def _compared(settings: Mapping) -> dict:
+    """Settings as JSON reads them back, without ``_LOCATION_KEYS``."""
+    return {k: v for k, v in json.loads(json.dumps(settings)).items() if k not in _LOCATION_KEYS}
+
+
+def check_calibration(calibration: Calibration, conf: CrossviewConfig, path: Path) -> None:
+    """A one-line error when ``calibration`` lacks a part's map or was fitted with other settings of it."""
+    for part in ENSEMBLE_PARTS:
+        if part not in calibration.maps:
+            raise SatsfmError(f"score calibration {path} has no map for the {part} backend")
+        if _compared(calibration.settings.get(part, {})) != _compared(part_settings(conf, part)):
+            raise SatsfmError(f"score calibration {path} was fitted with other settings of the {part} backend "
+                              "(weights, top_k or its section): run satsfm calibrate with these")  # fmt: skip
+
+
+class EnsembleBackend:
+    name = NAME
+    simulation = False
+
+    def __init__(self, conf: CrossviewConfig) -> None:
+        from satsfm.learned.backend import LearnedBackend
+
+        if conf.ensemble.calibration is None:
+            raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
+                              "satsfm calibrate)")  # fmt: skip
+        path = calibration_path(conf.ensemble.calibration)
+        self.calibration = read_calibration(path)
+        check_calibration(self.calibration, conf, path)
+        self.parts: dict[str, Backend] = {
+            "classical": ClassicalBackend(conf.top_k, conf.seed, conf.classical),
+            "learned": LearnedBackend(conf.top_k, conf.seed, conf.learned),
+        }
+
+    def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
+        return self.pooled({name: part.localize(query, area) for name, part in self.parts.items()})
+
+    def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
+                     executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
+        """Each part on every query, then pooled. Each part keeps its finished images in a folder of its own
+        inside ``store``'s (the first part's progress is the store's)."""
+        store = store or ImageStore()
+        results: dict[str, dict[str, ImageHypotheses]] = {}
+        for k, (name, part) in enumerate(self.parts.items()):
+            folder = None if store.folder is None else store.folder / name
+            part_store = ImageStore(folder, {"part": name}, store.progress if k == 0 else lambda stem: None)
+            results[name] = part.localize_all(queries, area, part_store, executor)
+            if k == 0:
+                store.resumed, store.done = part_store.resumed, part_store.done
+        return {q.stem: self.pooled({name: results[name][q.stem] for name in self.parts}) for q in queries}
+
+    def pooled(self, parts: Mapping[str, ImageHypotheses]) -> ImageHypotheses:
+        """One image's parts' hypotheses on one scale (module docstring)."""
+        ranked = sorted(((self.calibration.probability(name, h.score), name, h) for name, im in parts.items()
+                         for h in im.hypotheses if h.backend != FALLBACK_BACKEND), key=lambda t: -t[0])  # fmt: skip
+        status = "; ".join(f"{name}: {im.status}" for name, im in parts.items())
+        if not ranked:  # every part's fallback: the first's stands in
+            first = next(iter(parts.values()))
+            return ImageHypotheses(first.stem, first.hypotheses[:1], 0.0, f"fallback: {status}", 0.0)
+        probability, name, _ = ranked[0]
+        hyps = tuple(replace(h, probability=p) for p, _, h in ranked)
+        return ImageHypotheses(parts[name].stem, hyps, parts[name].pitch_deg, status, probability)

@@ -1,0 +1,51 @@
+"""The score calibration: a monotone map from a backend's score to the chance of lying within 5 m."""
+
+import json
+
+import numpy as np
+import pytest
+
+from satsfm.crossview.calibration import Calibration, fit_score_map, read_calibration, write_calibration
+from satsfm.errors import SatsfmError
+
+
+def _labelled(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scores ~ N(0, 1), right with probability sigmoid(2 score)."""
+    rng = np.random.default_rng(seed)
+    scores = rng.normal(0.0, 1.0, n)
+    return scores, rng.uniform(size=n) < 1.0 / (1.0 + np.exp(-2.0 * scores))
+
+
+def test_the_map_never_falls_and_finds_the_chance_of_being_right():
+    scores, right = _labelled(4000, 0)
+    score_map = fit_score_map(scores, right)
+    grid = np.linspace(-4.0, 4.0, 801)
+    probability = score_map.probability(grid)
+    assert np.all(np.diff(probability) >= 0.0)
+    assert probability[0] > 0.0 and probability[-1] < 1.0
+    for s in (-1.0, 0.0, 1.0):
+        assert abs(float(score_map.probability(s)) - 1.0 / (1.0 + np.exp(-2.0 * s))) < 0.08
+    assert score_map.hypotheses == 4000 and score_map.right == int(right.sum())
+
+
+def test_scores_that_do_not_rank_the_right_first_give_one_flat_probability():
+    """Right exactly when the score is low: pooling leaves one block, its share smoothed."""
+    scores = np.arange(20.0)
+    score_map = fit_score_map(scores, scores < 5)
+    assert score_map.probabilities == pytest.approx(((5 + 1) / (20 + 2),))
+    assert float(score_map.probability(-100.0)) == float(score_map.probability(100.0))
+
+
+def test_a_calibration_file_round_trips_and_a_foreign_one_is_refused(tmp_path):
+    maps = {name: fit_score_map(*_labelled(300, seed)) for seed, name in enumerate(("classical", "learned"))}
+    calibration = Calibration(maps, {"classical": {"top_k": 5}, "learned": {"top_k": 5}}, ("campus-120",))
+    back = read_calibration(write_calibration(tmp_path / "cal" / "calibration.json", calibration).parent)
+    assert back == calibration
+    assert back.probability("learned", 0.5) == pytest.approx(float(maps["learned"].probability(0.5)))
+    with pytest.raises(SatsfmError, match="no map for backend 'simulated'"):
+        back.probability("simulated", 0.0)
+    (tmp_path / "other.json").write_text(json.dumps({"version": 1, "images": {}}))
+    with pytest.raises(SatsfmError, match="not a satsfm score calibration"):
+        read_calibration(tmp_path / "other.json")
+    with pytest.raises(SatsfmError, match="not found"):
+        read_calibration(tmp_path / "nowhere")
