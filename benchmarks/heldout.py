@@ -24,17 +24,24 @@ recall@1 and @5 of a cell holding the camera, the share whose best right hypothe
     python benchmarks/heldout.py --retrieval RUN --only campus degraded-4 --results benchmarks/results/retrieval.md
 
 With ``--retrieval RUN --fine FINE`` the learned backend refines each retrieved placement with the fine
-matcher trained in ``FINE``. Both give the top-1 within 5 m too. With ``--fine FINE`` alone it measures
+matcher trained in ``FINE``; with ``--score-calibration CAL`` (``satsfm calibrate``) a third row is the
+``ensemble`` of both. Each gives the top-1 within 5 m too. With ``--fine FINE`` alone it measures
 the fine matcher given the right cell (the 70 m cell of the site's tiling whose centre is nearest the
 camera, its bounding box in ENU; every heading searched): the median position and heading error of the
 refined pose and of the dense stage's start, and the share within 1, 2 and 5 m:
 
     python benchmarks/heldout.py --fine FINE --only campus degraded-4 --results benchmarks/results/fine.md
+
+The suite's ``learned`` and ``ensemble`` rows take their models from ``--weights RUN --fine-weights FINE``
+and the ensemble's calibration from ``--score-calibration CAL``:
+
+    python benchmarks/heldout.py --backend ensemble --weights RUN --fine-weights FINE --score-calibration CAL
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shutil
@@ -45,7 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
-from satsfm.crossview.pipeline import CrossviewConfig, image_queries, search_area
+from satsfm.crossview.config import CrossviewConfig, EnsembleConfig
+from satsfm.crossview.pipeline import image_queries, search_area
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.retrieval import score_retrieval
 from satsfm.evaluation.summaries import evaluate
@@ -98,11 +106,12 @@ def scenario_sites(scenario: str, step: int, seed: int, work: Path, exif_strip: 
     return name, truth, blind_copy(truth, work / name / "blind" / name)
 
 
-def run_scenario(name: str, truth: Path, blind: Path, work: Path, backend: str) -> dict:
-    """``satsfm run`` of one backend on a blind site, scored against its truth."""
+def run_scenario(name: str, truth: Path, blind: Path, work: Path, backend: str, models: CrossviewConfig) -> dict:
+    """``satsfm run`` of one backend (the trained models and calibration ``models`` names) on a blind site,
+    scored against its truth."""
     out = work / name / f"run-{backend}"
     t0 = time.perf_counter()
-    run(blind, out, RunConfig(crossview=CrossviewConfig(backend=backend)))
+    run(blind, out, RunConfig(crossview=dataclasses.replace(models, backend=backend)))
     wall_s = time.perf_counter() - t0
     ev = evaluate(out, truth)
     return {
@@ -126,14 +135,15 @@ def true_poses(truth: Path, area) -> dict[str, tuple[float, float, float]]:
 
 
 def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights: Path, exif_strip: float,
-                       fine: Path | None = None) -> list[dict]:  # fmt: skip
-    """The learned (with ``fine``, refined) and the classical cross-view stage on one blind site, scored as
-    retrieval and by the top-1 within 5 m."""
+                       fine: Path | None = None, calibration: Path | None = None) -> list[dict]:  # fmt: skip
+    """The learned (with ``fine``, refined) and the classical cross-view stage on one blind site, and with
+    ``calibration`` the ensemble of both, scored as retrieval and by the top-1 within 5 m."""
     name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
     learned = LearnedConfig(weights=str(weights), fine_weights=None if fine is None else str(fine))
+    ensemble = EnsembleConfig(calibration=None if calibration is None else str(calibration))
     rows = []
-    for backend in ("learned", "classical"):
-        cv_conf = CrossviewConfig(backend=backend, learned=learned)
+    for backend in ("learned", "classical", *(("ensemble",) if calibration else ())):
+        cv_conf = CrossviewConfig(backend=backend, learned=learned, ensemble=ensemble)
         t0 = time.perf_counter()
         hyps = crossview_run(blind, work / name / f"crossview-{backend}", cv_conf)
         wall_s = time.perf_counter() - t0
@@ -141,7 +151,7 @@ def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights:
         poses = true_poses(truth, search_area(load_site(blind, require_rasters=True), cv_conf))
         top1 = [math.dist(poses[stem][:2], (image.hypotheses[0].east_m, image.hypotheses[0].north_m)) <= 5.0
                 for stem, image in hyps.images.items() if stem in poses and image.hypotheses]  # fmt: skip
-        label = backend if backend == "classical" or fine is None else "learned + fine"
+        label = "learned + fine" if backend == "learned" and fine is not None else backend
         rows.append({"scenario": name, "backend": label, "images": score.images, "recall_at_1": score.recall_at_1,
                      "recall_at_5": score.recall_at_5, "heading_within": score.heading_within,
                      "top1_within_5m": float(np.mean(top1)) if top1 else 0.0,
@@ -213,10 +223,20 @@ def main() -> None:
     parser.add_argument("--retrieval", type=Path, metavar="RUN", help="measure the retriever trained in RUN instead")
     parser.add_argument("--fine", type=Path, metavar="FINE", help="the fine matcher trained in FINE: with "
                         "--retrieval, refining the retriever's placements; alone, given the right cell")  # fmt: skip
+    parser.add_argument("--score-calibration", type=Path, metavar="CAL", help="the ensemble's calibration (satsfm "
+                        "calibrate): with --retrieval, an ensemble row; in the suite: --backend ensemble")  # fmt: skip
+    parser.add_argument("--weights", type=Path, metavar="RUN", help="the suite's --backend learned or ensemble: "
+                        "the retriever")  # fmt: skip
+    parser.add_argument("--fine-weights", type=Path, metavar="FINE", help="... and the fine matcher")
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
                            text=True).stdout.strip()  # fmt: skip
+    models = CrossviewConfig(
+        learned=LearnedConfig(weights=args.weights and str(args.weights),
+                              fine_weights=args.fine_weights and str(args.fine_weights)),
+        ensemble=EnsembleConfig(calibration=args.score_calibration and str(args.score_calibration)),
+    )  # fmt: skip
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.keep or Path(tmp)
@@ -226,18 +246,19 @@ def main() -> None:
                 continue
             if args.retrieval:
                 new_rows = retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip,
-                                              args.fine)  # fmt: skip
+                                              args.fine, args.score_calibration)  # fmt: skip
             elif args.fine:
                 new_rows = [fine_scenario(scenario, step, args.seed, work, args.fine, args.exif_strip)]
             else:
                 sites = scenario_sites(scenario, step, args.seed, work, args.exif_strip, args.gps)
-                new_rows = [run_scenario(*sites, work, backend) for backend in args.backend]
+                new_rows = [run_scenario(*sites, work, backend, models) for backend in args.backend]
             rows += new_rows
             print("\n".join(json.dumps(r) for r in new_rows), flush=True)
     kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
-    what = (f"Cross-view retrieval (learned: {args.retrieval}{f', fine: {args.fine}' if args.fine else ''})"
-            if args.retrieval else f"The fine matcher ({args.fine}) given the right cell" if args.fine
-            else "Scenario suite")  # fmt: skip
+    calibrated = f", calibration: {args.score_calibration}" if args.score_calibration else ""
+    fine = f", fine: {args.fine}" if args.fine else ""
+    what = (f"Cross-view retrieval (learned: {args.retrieval}{fine}{calibrated})" if args.retrieval
+            else f"The fine matcher ({args.fine}) given the right cell" if args.fine else "Scenario suite")  # fmt: skip
     gps = f", a GPS fix in the EXIF of {100 * args.gps:.0f}% of the images" if args.gps else ""
     header = (f"{what}, {kind} seed {args.seed}, truth-free (reference/ and site.json "
               f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images{gps}; commit {commit}"
