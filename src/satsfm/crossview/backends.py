@@ -20,7 +20,6 @@ import numpy as np
 from satsfm.crossview.hypotheses import Hypothesis, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import Cell
-from satsfm.errors import SatsfmError
 from satsfm.executor import Executor, LocalExecutor
 from satsfm.geo.enu import LocalEnu
 from satsfm.geo.raster import GeoRaster
@@ -137,14 +136,9 @@ def backend_settings(conf: CrossviewConfig) -> dict:
 
     name = conf.satellite_backend
     if name == "ensemble":
-        from satsfm.crossview.calibration import calibration_path
+        from satsfm.crossview.ensemble import calibration_file
 
-        if conf.ensemble.calibration is None:
-            raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
-                              "satsfm calibrate)")  # fmt: skip
-        path = calibration_path(conf.ensemble.calibration)
-        if not path.exists():
-            raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
+        path = calibration_file(conf)
         settings: dict = {part: part_settings(conf, part) for part in ENSEMBLE_PARTS}
         settings["calibration_sha1"] = hashlib.sha1(path.read_bytes()).hexdigest()
         settings = {**asdict(conf.ensemble), **settings, "top_k": conf.top_k, "seed": conf.seed}

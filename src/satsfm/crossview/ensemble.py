@@ -52,6 +52,17 @@ def check_calibration(calibration: Calibration, conf: CrossviewConfig, path: Pat
                               "(weights, top_k or its section): run satsfm calibrate with these")  # fmt: skip
 
 
+def calibration_file(conf: CrossviewConfig) -> Path:
+    """The ensemble's score calibration file; a one-line error when none is given or it is not there."""
+    if conf.ensemble.calibration is None:
+        raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
+                          "satsfm calibrate)")  # fmt: skip
+    path = calibration_path(conf.ensemble.calibration)
+    if not path.exists():
+        raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
+    return path
+
+
 class EnsembleBackend:
     name = NAME
     simulation = False
@@ -59,10 +70,7 @@ class EnsembleBackend:
     def __init__(self, conf: CrossviewConfig) -> None:
         from satsfm.learned.backend import LearnedBackend
 
-        if conf.ensemble.calibration is None:
-            raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
-                              "satsfm calibrate)")  # fmt: skip
-        path = calibration_path(conf.ensemble.calibration)
+        path = calibration_file(conf)
         self.calibration = read_calibration(path)
         check_calibration(self.calibration, conf, path)
         self.parts: dict[str, Backend] = {
