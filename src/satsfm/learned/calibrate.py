@@ -27,7 +27,9 @@ from satsfm.crossview.calibration import WITHIN_M, Calibration, fit_score_map, w
 from satsfm.crossview.config import ENSEMBLE_PARTS, CrossviewConfig, EnsembleConfig
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND
 from satsfm.crossview.pipeline import run as crossview_run
+from satsfm.crossview.tiling import site_frame
 from satsfm.errors import SatsfmError
+from satsfm.geo.raster import GeoRaster
 from satsfm.learned.samples import posed_images, posed_site
 from satsfm.settings import to_toml
 
@@ -50,9 +52,10 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
     for site_dir in sites:
         site = posed_site(site_dir)
         names.append(site.name)
+        frame = site_frame([GeoRaster(path) for path in site.raster_paths])  # the frame of both parts' hypotheses
+        truth = {p.stem: (p.east_m, p.north_m) for p in posed_images(site, frame)}
         for part in ENSEMBLE_PARTS:
             hyps = crossview_run(site.root, out / "sites" / site.name / part, replace(conf, backend=part))
-            truth = {p.stem: (p.east_m, p.north_m) for p in posed_images(site, hyps.frame)}
             for stem, image in sorted(hyps.images.items()):
                 if stem not in truth:
                     continue
