@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import math
+import shutil
 import subprocess
 import sys
 import time
@@ -94,6 +95,35 @@ def test_the_learned_backend_gives_top_k_placements_flagged_retrieval_only(train
         assert all(math.dist(a, b) >= 35.0 for k, a in enumerate(positions) for b in positions[k + 1 :])
     with pytest.raises(SatsfmError, match="needs trained weights"):
         crossview_run(campus_walk, tmp_path / "none", dataclasses.replace(conf, learned=LearnedConfig()))
+
+
+def test_the_satellite_features_are_kept_beside_the_outputs_and_taken_up_again(trained, campus_walk, tmp_path):
+    """The retriever's satellite features go to ``OUT/crossview/satellite/``; a run that finds them there reads
+    them (the same hypotheses from them, others from altered ones), and other satellite pixels get their own."""
+    import rasterio
+    from safetensors.numpy import load_file, save_file
+
+    conf = dataclasses.replace(CrossviewConfig(), backend="learned", top_k=3,
+                               learned=LearnedConfig(weights=str(trained)))  # fmt: skip
+    first = crossview_run(campus_walk, tmp_path / "first", conf)
+    (kept,) = (tmp_path / "first" / "crossview" / "satellite").glob("retrieval-*.safetensors")
+    again = tmp_path / "again" / "crossview" / "satellite"
+    shutil.copytree(kept.parent, again)
+    assert crossview_run(campus_walk, tmp_path / "again", conf).images == first.images
+    altered = tmp_path / "altered" / "crossview" / "satellite"
+    shutil.copytree(kept.parent, altered)
+    save_file({"features": load_file(kept)["features"][..., ::-1].copy()}, altered / kept.name)
+    moved = crossview_run(campus_walk, tmp_path / "altered", conf)
+    assert any(moved.images[s].hypotheses[0] != first.images[s].hypotheses[0] for s in first.images)
+
+    site = tmp_path / "site"
+    shutil.copytree(campus_walk, site)
+    (raster,) = (site / "maxar").glob("*.tif")
+    with rasterio.open(raster, "r+") as ds:
+        ds.write(ds.read() // 2)
+    shutil.copytree(kept.parent, tmp_path / "darker" / "crossview" / "satellite")
+    crossview_run(site, tmp_path / "darker", conf)
+    assert len(list((tmp_path / "darker" / "crossview" / "satellite").glob("retrieval-*.safetensors"))) == 2
 
 
 @pytest.fixture(scope="module")

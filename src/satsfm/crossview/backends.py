@@ -56,6 +56,9 @@ class SearchArea:
     frame: LocalEnu
     rasters: tuple[GeoRaster, ...]
     cells: tuple[Cell, ...]
+    cache_dir: Path | None = None
+    """Where what a backend computes once per area (a trained model's satellite features) is kept for later
+    runs and taken from; none: computed every run."""
 
     @cached_property
     def _centres_enu_m(self) -> np.ndarray:
@@ -121,11 +124,9 @@ def part_settings(conf: CrossviewConfig, name: str) -> dict:
     if name == "learned":
         from satsfm.learned.backend import weights_of
 
-        weights = weights_of(conf.learned.weights).weights
-        settings["weights_sha1"] = hashlib.sha1(weights.read_bytes()).hexdigest()
+        settings["weights_sha1"] = weights_of(conf.learned.weights).sha1
         if conf.learned.fine_weights is not None:
-            fine = weights_of(conf.learned.fine_weights, "fine").weights
-            settings["fine_weights_sha1"] = hashlib.sha1(fine.read_bytes()).hexdigest()
+            settings["fine_weights_sha1"] = weights_of(conf.learned.fine_weights, "fine").sha1
     return {"top_k": conf.top_k, "seed": conf.seed, **settings}
 
 

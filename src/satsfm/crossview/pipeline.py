@@ -1,9 +1,11 @@
 """``satsfm crossview``: every ground image of a site -> K pose hypotheses against its satellite rasters.
 
 Writes ``OUT/crossview/hypotheses.json`` (all hypotheses, the site frame, the backend's settings),
-``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction) and
-``OUT/crossview/config.json``. A rerun with the same settings (the backend's defaults included) reuses the
-finished hypotheses, and one after an interrupted run the images it finished (``satsfm.crossview.store``).
+``OUT/crossview/submission/<site>/<stem>.json`` (each image's top-1 as a WRIVA-CVGL prediction),
+``OUT/crossview/config.json`` and, for a trained backend, ``OUT/crossview/satellite/`` (its models'
+satellite features, taken up again by a later run on the same rasters and by ``reuse_from``'s). A rerun
+with the same settings (the backend's defaults included) reuses the finished hypotheses, and one after an
+interrupted run the images it finished (``satsfm.crossview.store``).
 Each image's camera is the user's calibration, else its SfM camera when a submodel registered it, else
 its EXIF prior (``satsfm.camera.prior``), else unknown. Given SfM submodels, each registered image's pitch
 and roll come from its submodel's gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the
@@ -137,7 +139,10 @@ def run(
         images = gps_hypotheses(site.stems, fixes, notes, frame, conf.gps)
         where = f"{len(fixes)} of {len(images)} images with a GPS fix"
     else:
-        area = search_area(site, conf)
+        cache = cv_dir / "satellite"
+        if reuse_from is not None and (Path(reuse_from) / "crossview" / "satellite").is_dir():
+            shutil.copytree(Path(reuse_from) / "crossview" / "satellite", cache, dirs_exist_ok=True)
+        area = replace(search_area(site, conf), cache_dir=cache)
         _check_rasters(area)
         frame = area.frame
         with tqdm(total=len(queries), desc=f"crossview {conf.backend}", unit="img", leave=False,

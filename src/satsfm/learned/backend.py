@@ -5,18 +5,23 @@ of it. The hypotheses: those poses, scored by the retriever's logit plus the fin
 fine matcher the retriever's placements, coarse headings and logits, flagged ``retrieval only``.
 
 The satellite's features and their spectra are computed once per site (before the images are sent to an
-executor); each image's BEV uses its SfM gravity, else its vertical vanishing point, else ``pitch_deg``;
-its camera as the query has it, else a pinhole of ``unknown_hfov_deg``. The confidence is the softmax
-probability of the placements within ``peak_separation_m`` of the top one. Nothing here reads
+executor), the features kept in the area's cache folder (``OUT/crossview/satellite/``) for later runs and
+for an executor's workers; each image's BEV uses its SfM gravity, else its vertical vanishing point, else
+``pitch_deg``; its camera as the query has it, else a pinhole of ``unknown_hfov_deg``. The confidence is the
+softmax probability of the placements within ``peak_separation_m`` of the top one. Nothing here reads
 ``reference/``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
+import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +64,12 @@ class Trained:
     """The dense stage's settings (the retriever's, or the fine matcher's first stage)."""
     refine: RefineConfig
     """The fine matcher's refinement (unused by the retriever)."""
+
+    @cached_property
+    def sha1(self) -> str:
+        """The weights file's digest: what a run records them by (retrained weights in the same folder are
+        another model)."""
+        return hashlib.sha1(self.weights.read_bytes()).hexdigest()
 
     def load(self, conf: LearnedConfig) -> Any:
         """The network, in evaluation mode on ``conf.device``, torch held to ``conf.threads``."""
@@ -115,20 +126,42 @@ class Embedded:
 
 
 def embed(network: Any, trained: Trained, area: SearchArea, device: str) -> Embedded:
-    """The area's satellite as the network sees it."""
+    """The area's satellite as the network sees it. With ``area.cache_dir`` its features are taken from there
+    when an earlier run kept them for the same weights and satellite pixels, and kept there otherwise."""
     import torch
+    from safetensors.torch import load_file, save_file
 
     from satsfm.learned.model import SatelliteSpectra, template_radius
 
     image = enu_image(area, trained.model.resolution_m)
+    name = f"{trained.model_name}-{_digest(trained, image)}.safetensors"
+    cached = None if area.cache_dir is None else area.cache_dir / name
+    if cached is not None and cached.is_file():
+        features = load_file(cached, device=device)["features"]
+    else:
+        with torch.no_grad():
+            rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(device)
+            features = dense_of(network).satellite_encoder(rgb)
+        if cached is not None:  # written whole, then renamed: a reader never sees half a file
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            partial = cached.with_name(f"{cached.name}.{os.getpid()}.partial")
+            save_file({"features": features.contiguous().cpu()}, partial)
+            os.replace(partial, cached)
     with torch.no_grad():
-        rgb = torch.from_numpy(image.rgb).permute(2, 0, 1)[None].to(device)
-        features = dense_of(network).satellite_encoder(rgb)
         spectra = SatelliteSpectra.of(features, template_radius(trained.model))
     h, w = features.shape[2:]
     on_raster = cv2.resize(image.valid[: 4 * h, : 4 * w].astype(np.float32), (w, h),
                            interpolation=cv2.INTER_AREA) > 0.5  # fmt: skip
     return Embedded(str(area.site_root), image, features, spectra, on_raster)
+
+
+def _digest(trained: Trained, image: EnuImage) -> str:
+    """What a model's satellite features depend on: its weights and settings, and the ENU image's pixels and
+    grid (16 hex digits)."""
+    digest = hashlib.sha1(trained.sha1.encode() + json.dumps(asdict(trained.model), sort_keys=True).encode())
+    digest.update(json.dumps([image.rgb.shape, image.east_min_m, image.north_max_m, image.resolution_m]).encode())
+    digest.update(np.ascontiguousarray(image.rgb).tobytes())
+    return digest.hexdigest()[:16]
 
 
 @dataclass(frozen=True)
