@@ -180,6 +180,7 @@ def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
     assert main(["calibrate", "--sites", str(one_camera_walk), "--out", str(cal), *models]) == 0
     calibration = read_calibration(cal)
     assert set(calibration.maps) == {"classical", "learned"} and calibration.sites == (one_camera_walk.name,)
+    assert 'backend = "ensemble"' in (cal / "config.toml").read_text().splitlines()
     for score_map in calibration.maps.values():
         assert list(score_map.probabilities) == sorted(score_map.probabilities) and score_map.hypotheses >= 14
     with (cal / "labels.csv").open() as f:

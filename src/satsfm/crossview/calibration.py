@@ -90,9 +90,13 @@ class Calibration:
 
 
 def calibration_path(path: str | Path) -> Path:
-    """The calibration file itself, given it or the folder ``satsfm calibrate`` wrote it in."""
+    """The calibration file itself, given it or the folder ``satsfm calibrate`` wrote it in; a one-line error
+    when it is not there."""
     path = Path(path)
-    return path / "calibration.json" if path.is_dir() else path
+    path = path / "calibration.json" if path.is_dir() else path
+    if not path.exists():
+        raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
+    return path
 
 
 def write_calibration(path: str | Path, calibration: Calibration) -> Path:
@@ -102,8 +106,6 @@ def write_calibration(path: str | Path, calibration: Calibration) -> Path:
 def read_calibration(path: str | Path) -> Calibration:
     """A calibration file (or its folder); a one-line error for a missing or foreign one."""
     path = calibration_path(path)
-    if not path.exists():
-        raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
     data = read_json_object(path)
     if data.get("version") != CALIBRATION_VERSION or not isinstance(data.get("maps"), dict):
         raise SatsfmError(f"{path}: not a satsfm score calibration of version {CALIBRATION_VERSION}")

@@ -19,9 +19,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from satsfm.crossview.backends import Backend, Query, SearchArea, part_settings
+from satsfm.crossview.backends import Backend, Query, SearchArea, make_backend, part_settings
 from satsfm.crossview.calibration import Calibration, calibration_path, read_calibration
-from satsfm.crossview.classical import ClassicalBackend
 from satsfm.crossview.config import ENSEMBLE_PARTS
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, ImageHypotheses
 from satsfm.crossview.store import ImageStore
@@ -57,10 +56,7 @@ def calibration_file(conf: CrossviewConfig) -> Path:
     if conf.ensemble.calibration is None:
         raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
                           "satsfm calibrate)")  # fmt: skip
-    path = calibration_path(conf.ensemble.calibration)
-    if not path.exists():
-        raise SatsfmError(f"score calibration {path} not found (satsfm calibrate --out CAL writes one)")
-    return path
+    return calibration_path(conf.ensemble.calibration)
 
 
 class EnsembleBackend:
@@ -68,15 +64,14 @@ class EnsembleBackend:
     simulation = False
 
     def __init__(self, conf: CrossviewConfig) -> None:
-        from satsfm.learned.backend import LearnedBackend
-
         path = calibration_file(conf)
         self.calibration = read_calibration(path)
         check_calibration(self.calibration, conf, path)
-        self.parts: dict[str, Backend] = {
-            "classical": ClassicalBackend(conf.top_k, conf.seed, conf.classical),
-            "learned": LearnedBackend(conf.top_k, conf.seed, conf.learned),
-        }
+        self.parts: dict[str, Backend] = {}
+        for name in ENSEMBLE_PARTS:
+            part = make_backend(replace(conf, backend=name))
+            assert part is not None  # every part matches the satellite
+            self.parts[name] = part
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
         return self.pooled({name: part.localize(query, area) for name, part in self.parts.items()})

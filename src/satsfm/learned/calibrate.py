@@ -46,7 +46,9 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
         raise SatsfmError("satsfm calibrate needs one or more posed sites")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.toml").write_text(f"# satsfm calibrate {' '.join(map(str, sites))}\n" + to_toml(conf))
+    # the settings of the ensemble it calibrates (each part runs with them)
+    ensemble_conf = replace(conf, backend="ensemble")
+    (out / "config.toml").write_text(f"# satsfm calibrate {' '.join(map(str, sites))}\n" + to_toml(ensemble_conf))
     rows: list[tuple[str, str, str, int, float, float]] = []
     names = []
     for site_dir in sites:
