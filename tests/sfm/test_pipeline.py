@@ -246,3 +246,38 @@ def test_images_without_exif_get_self_calibrated_cameras(campus_walk, walk_run, 
     print(f"{registered} of 15 registered without EXIF; focal errors {focal_errors}")
     assert all(c.model.name == "SIMPLE_RADIAL" for c in rec.cameras.values())
     assert registered >= walk_run[0].summary["num_registered"] - 2
+
+
+def test_cameras_without_exif_are_calibrated_from_two_starts_and_the_better_mapping_kept(campus_walk, tmp_path,
+                                                                                        caplog):  # fmt: skip
+    """With EXIF stripped from a third of the walk, each image size without EXIF is one guessed camera; SfM
+    maps from COLMAP's guess and from the EXIF cameras' median 35 mm-equivalent focal length, keeps the
+    mapping that registers more images at a lower reprojection error, and its guessed cameras end within
+    8% of their devices' focal lengths."""
+    import logging
+    import re
+
+    from PIL import Image
+
+    record, _ = load_site_record(campus_walk)
+    site = tmp_path / "some-exif"
+    shutil.copytree(campus_walk / "ground", site / "ground")
+    for path in sorted((site / "ground").iterdir())[1::3]:
+        with Image.open(path) as im:
+            im.load()
+        im.save(path, quality=95)  # pixels only
+    with caplog.at_level(logging.INFO, logger="satsfm.sfm.pipeline"):
+        result = sfm.run(site, tmp_path / "out", sfm.SfmConfig(num_neighbors=8))
+    (line,) = [r.getMessage() for r in caplog.records if "without a focal length prior" in r.getMessage()]
+    found = re.search(r"map (\d+) images at ([\d.]+) px, at [\d.]+ mm .* (\d+) at ([\d.]+) px: (.*) kept", line)
+    assert found is not None, line
+    guess, start = (int(found[1]), -float(found[2])), (int(found[3]), -float(found[4]))
+    assert found[5] == ("the latter" if start > guess else "COLMAP's guess")
+    assert sum(len(s.images) for s in result.submodels) >= max(guess[0], start[0]) - 1  # an image two models hold
+    truth = {(d["width"], d["height"]): d["fx"] for d in record["devices"]}
+    with pycolmap.Database.open(tmp_path / "out" / "sfm" / "database.db") as db:
+        guessed = {c.camera_id for c in db.read_all_cameras() if not c.has_prior_focal_length}
+    rec = pycolmap.Reconstruction(result.submodels[0].path)
+    errors = [c.params[0] / truth[c.width, c.height] - 1 for c in rec.cameras.values() if c.camera_id in guessed]
+    print(f"{line}; refined focal errors of the cameras without EXIF: {np.round(errors, 3)}")
+    assert errors and max(abs(e) for e in errors) <= 0.08

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from satsfm.camera.exif import MAX_HFOV_DEG, MIN_HFOV_DEG, hfov_deg
+from satsfm.camera.exif import FULL_FRAME_DIAGONAL_MM, MAX_HFOV_DEG, MIN_HFOV_DEG, hfov_deg
 from satsfm.errors import SatsfmError
 from satsfm.io.wriva import WrivaIntrinsics
 from satsfm.sfm.config import SfmConfig
@@ -318,3 +318,26 @@ def fixed_camera_ids(database: Path, fixed_names: Collection[str]) -> set[int]:
     """The database's camera ids of the images named (their calibrated cameras)."""
     with pycolmap.Database.open(database) as db:
         return {im.camera_id for im in db.read_all_images() if im.name in fixed_names}
+
+
+def set_guessed_focals(database: Path, focal_35mm: float) -> int:
+    """Start every camera whose focal length is a guess (no prior: neither a calibration nor EXIF) at a 35
+    mm-equivalent ``focal_35mm`` (mm, over the image diagonal), principal point centred, no distortion;
+    how many there were."""
+    with pycolmap.Database.open(database) as db:
+        guessed = [c for c in db.read_all_cameras() if not c.has_prior_focal_length]
+        for camera in guessed:
+            focal_px = focal_35mm * float(np.hypot(camera.width, camera.height)) / FULL_FRAME_DIAGONAL_MM
+            camera.params = [focal_px, camera.width / 2.0, camera.height / 2.0, 0.0]
+            db.update_camera(camera)
+        return len(guessed)
+
+
+def exif_focal_35mm(database: Path) -> list[float]:
+    """The 35 mm-equivalent focal lengths (mm) of the database's cameras with a prior focal length, one per
+    image."""
+    with pycolmap.Database.open(database) as db:
+        cameras = {c.camera_id: c for c in db.read_all_cameras()}
+        return [FULL_FRAME_DIAGONAL_MM * cameras[im.camera_id].focal_length / float(np.hypot(
+            cameras[im.camera_id].width, cameras[im.camera_id].height)) for im in db.read_all_images()
+            if cameras[im.camera_id].has_prior_focal_length]  # fmt: skip

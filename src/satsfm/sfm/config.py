@@ -73,6 +73,10 @@ class SfmConfig:
     abs_pose_min_inlier_ratio: float = 0.15
     """... at this ratio (COLMAP: 30 at 0.25; verified pairs already have >= 30 inliers at ratio 0.6, and
     where a walk turns a corner the next image sees few triangulated points)."""
+    unknown_focal_35mm: float = 26.0
+    """Cameras that neither a calibration nor EXIF describes are self-calibrated twice, from COLMAP's guess
+    (1.2 x the longest side) and from the median 35 mm-equivalent focal length of the collection's cameras
+    with a prior, or this (a phone's main camera) where none has one; the better mapping is kept."""
     self_calibrate: bool = True
     """Cameras not calibrated by the user: map once with their EXIF prior (or guess) fixed, refine their
     focal length and distortion, then the principal point of each seen by 3 or more views, on the largest
@@ -96,6 +100,8 @@ class SfmConfig:
                      "mapping_num_threads", "min_num_inliers", "ransac_max_trials", "min_model_size"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise SatsfmError(f"sfm {name} must be >= 1, got {getattr(self, name)}")
+        if not 5.0 <= self.unknown_focal_35mm <= 1000.0:
+            raise SatsfmError(f"sfm unknown_focal_35mm must be in 5..1000 mm, got {self.unknown_focal_35mm}")
         for name in ("min_inlier_ratio", "abs_pose_min_inlier_ratio"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise SatsfmError(f"sfm {name} must be in [0, 1], got {getattr(self, name)}")

@@ -64,7 +64,7 @@ STEP_SETTINGS = {
               "geo_vote_max_yaw_diff_deg", "geo_vote_radius_m"),
     "mapping": ("min_model_size", "init_min_num_inliers", "init_min_tri_angle_deg", "init_max_forward_motion",
                 "abs_pose_min_num_inliers", "abs_pose_min_inlier_ratio", "self_calibrate", "self_calibrate_min_images",
-                "self_calibrate_max_abs_k1", "mapping_num_threads"),
+                "self_calibrate_max_abs_k1", "unknown_focal_35mm", "mapping_num_threads"),
 }  # fmt: skip
 
 
@@ -240,7 +240,7 @@ def run(
                 shutil.copyfile(database, mapping_db)
                 colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
                 fixed = {name for spec, group in groups if spec.fixed for name in group}
-                _map(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate, fixed_names=fixed)
+                _map_from_starts(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate, fixed_names=fixed)
                 mapping_db.unlink()
                 if matches_from is not None and counts["pruned_pairs"]:
                     _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
@@ -388,6 +388,49 @@ def _submodel_dirs(sfm_dir: Path) -> list[Path]:
 def _registered_names(recs: Mapping[int, pycolmap.Reconstruction]) -> set[str]:
     """The images some model registers (an image two overlapping models hold counts once)."""
     return {rec.image(i).name for rec in recs.values() for i in rec.reg_image_ids()}
+
+
+def _map_from_starts(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int,
+                     calibrate: bool, fixed_names: Collection[str] = ()) -> None:  # fmt: skip
+    """``_map``, and where cameras with a guessed focal length are self-calibrated, ``_map`` again with those
+    started at the collection's median 35 mm-equivalent focal length (of the cameras with a prior; with
+    none, ``unknown_focal_35mm``): the refinement ends where its start leads it (docs/experiments.md). The
+    mapping whose models register more images, then reproject them with the lower mean error, is kept."""
+    start_db = sfm_dir / "mapping-start.db"
+    if calibrate:
+        shutil.copyfile(database, start_db)  # before the first mapping's self-calibration writes to it
+    _map(database, site, sfm_dir, conf, num_images, calibrate=calibrate, fixed_names=fixed_names)
+    if not calibrate:
+        return
+    priors_35mm = colmap.exif_focal_35mm(start_db)
+    start_35mm = float(np.median(priors_35mm)) if priors_35mm else conf.unknown_focal_35mm
+    other = sfm_dir / "mapping-start"
+    shutil.rmtree(other, ignore_errors=True)
+    if colmap.set_guessed_focals(start_db, start_35mm):
+        other.mkdir()
+        _map(start_db, site, other, conf, num_images, calibrate=calibrate, fixed_names=fixed_names)
+        fits = {"guess": _mapping_fit(sfm_dir), "start": _mapping_fit(other)}
+        kept = "start" if fits["start"] > fits["guess"] else "guess"
+        log.info("sfm: cameras without a focal length prior started at COLMAP's guess map %d images at %.3f px, "
+                 "at %.1f mm (35 mm equivalent) %d at %.3f px: %s kept", fits["guess"][0], -fits["guess"][1],
+                 start_35mm, fits["start"][0], -fits["start"][1],
+                 "COLMAP's guess" if kept == "guess" else "the latter")  # fmt: skip
+        if kept == "start":
+            for d in _submodel_dirs(sfm_dir):
+                shutil.rmtree(d)
+            for d in _submodel_dirs(other):
+                shutil.move(d, sfm_dir / d.name)
+    shutil.rmtree(other, ignore_errors=True)
+    start_db.unlink()
+
+
+def _mapping_fit(sfm_dir: Path) -> tuple[int, float]:
+    """How well a mapping's models fit: the images they register, and minus the mean reprojection error
+    (px) over all their observations (larger is better)."""
+    recs = [pycolmap.Reconstruction(d) for d in _submodel_dirs(sfm_dir)]
+    observations = sum(r.compute_num_observations() for r in recs)
+    error = sum(r.compute_mean_reprojection_error() * r.compute_num_observations() for r in recs)
+    return len({r.image(i).name for r in recs for i in r.reg_image_ids()}), -error / max(observations, 1)
 
 
 def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool,
