@@ -9,8 +9,9 @@ step and everything after it):
 3. ``matches``: matching and strict geometric verification of the listed pairs;
 4. ``prune``: doppelganger pruning of verified edges (priors-based when priors are given), listed;
 5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``, from a
-   copy of the database without the pruned pairs (``database.db`` keeps every match); what still relates
-   the models it left apart goes to ``submodel_links.json``.
+   copy of the database without the pruned pairs (``database.db`` keeps every match), cameras
+   self-calibrated (those without a focal length prior from two starts, ``_map_from_starts``); what still
+   relates the models it left apart goes to ``submodel_links.json``.
 
 Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``submodel_links.json``,
 ``logs/colmap.log.*``, ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing
