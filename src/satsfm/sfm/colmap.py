@@ -338,6 +338,6 @@ def exif_focal_35mm(database: Path) -> list[float]:
     image."""
     with pycolmap.Database.open(database) as db:
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
-        return [FULL_FRAME_DIAGONAL_MM * cameras[im.camera_id].focal_length / float(np.hypot(
+        return [FULL_FRAME_DIAGONAL_MM * cameras[im.camera_id].mean_focal_length() / float(np.hypot(
             cameras[im.camera_id].width, cameras[im.camera_id].height)) for im in db.read_all_images()
             if cameras[im.camera_id].has_prior_focal_length]  # fmt: skip
