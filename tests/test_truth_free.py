@@ -1,5 +1,6 @@
 """Inference never reads the truth: a site run with and without its ``reference/`` and ``site.json`` gives
-the same bytes (classical backend, both passes of ``satsfm run``)."""
+the same bytes (classical backend, both passes of ``satsfm run``; SfM on one thread, whose verification
+then repeats exactly: ``SfmConfig.num_threads``)."""
 
 import shutil
 
@@ -22,7 +23,7 @@ def test_inference_outputs_are_the_same_without_the_truth(campus_walk, tmp_path)
     shutil.rmtree(without / "reference")
     (without / "site.json").unlink()
     for site in (with_truth, without):
-        assert main(["run", str(site), "--out", str(site.parent / "run"), "--top-k", "2"]) == 0
+        assert main(["run", str(site), "--out", str(site.parent / "run"), "--top-k", "2", "--threads", "1"]) == 0
     a, b = _outputs(with_truth.parent / "run"), _outputs(without.parent / "run")
     assert sorted(a) == sorted(b) and len(a) > 3 * 14
     assert [name for name in a if a[name] != b[name]] == []

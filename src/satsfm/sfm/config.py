@@ -46,7 +46,9 @@ class SfmConfig:
     max_num_features: int = 8192
     """SIFT features kept per image."""
     num_threads: int = 2
-    """Feature extraction and matching (each image or pair on one thread: results do not depend on it)."""
+    """Feature extraction and matching, each image or pair on one thread. The verification's RANSAC draws
+    from one random stream per thread, so with more than one a pair's inliers can differ from run to run
+    (one pair of a 14-view walk's 34 in one CI run); one thread repeats them exactly."""
     mapping_num_threads: int = 1
     """Mapping and bundle adjustment. With two threads Ceres sums in a scheduling-dependent order, which an
     incremental mapper can grow into different models; one thread gives the same models run to run."""
