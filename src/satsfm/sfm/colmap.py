@@ -320,24 +320,29 @@ def fixed_camera_ids(database: Path, fixed_names: Collection[str]) -> set[int]:
         return {im.camera_id for im in db.read_all_images() if im.name in fixed_names}
 
 
-def set_guessed_focals(database: Path, focal_35mm: float) -> int:
+def set_guessed_focals(database: Path, focal_35mm: float) -> None:
     """Start every camera whose focal length is a guess (no prior: neither a calibration nor EXIF) at a 35
-    mm-equivalent ``focal_35mm`` (mm, over the image diagonal), principal point centred, no distortion;
-    how many there were."""
+    mm-equivalent ``focal_35mm`` (mm, over the image diagonal), principal point centred, no distortion."""
     with pycolmap.Database.open(database) as db:
-        guessed = [c for c in db.read_all_cameras() if not c.has_prior_focal_length]
-        for camera in guessed:
-            focal_px = focal_35mm * float(np.hypot(camera.width, camera.height)) / FULL_FRAME_DIAGONAL_MM
-            camera.params = [focal_px, camera.width / 2.0, camera.height / 2.0, 0.0]
+        for camera in db.read_all_cameras():
+            if camera.has_prior_focal_length:
+                continue
+            params = np.zeros(len(camera.params))
+            diagonal_px = np.hypot(camera.width, camera.height)
+            params[camera.focal_length_idxs()] = focal_35mm * diagonal_px / FULL_FRAME_DIAGONAL_MM
+            params[camera.principal_point_idxs()] = camera.width / 2.0, camera.height / 2.0
+            camera.params = params.tolist()
             db.update_camera(camera)
-        return len(guessed)
 
 
-def exif_focal_35mm(database: Path) -> list[float]:
-    """The 35 mm-equivalent focal lengths (mm) of the database's cameras with a prior focal length, one per
-    image."""
+def focal_priors_35mm(database: Path) -> tuple[list[float], int]:
+    """The 35 mm-equivalent focal lengths (mm) of the images whose camera has a prior focal length (one per
+    image), and how many cameras have none."""
     with pycolmap.Database.open(database) as db:
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
-        return [FULL_FRAME_DIAGONAL_MM * cameras[im.camera_id].mean_focal_length() / float(np.hypot(
-            cameras[im.camera_id].width, cameras[im.camera_id].height)) for im in db.read_all_images()
-            if cameras[im.camera_id].has_prior_focal_length]  # fmt: skip
+        priors = [
+            FULL_FRAME_DIAGONAL_MM * c.mean_focal_length() / float(np.hypot(c.width, c.height))
+            for c in (cameras[im.camera_id] for im in db.read_all_images())
+            if c.has_prior_focal_length
+        ]
+        return priors, sum(not c.has_prior_focal_length for c in cameras.values())

@@ -397,45 +397,45 @@ def _map_from_starts(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig,
     started at the collection's median 35 mm-equivalent focal length (of the cameras with a prior; with
     none, ``unknown_focal_35mm``): the refinement ends where its start leads it (docs/experiments.md). The
     mapping whose models register more images, then reproject them with the lower mean error, is kept."""
-    start_db = sfm_dir / "mapping-start.db"
-    if calibrate:
-        shutil.copyfile(database, start_db)  # before the first mapping's self-calibration writes to it
-    _map(database, site, sfm_dir, conf, num_images, calibrate=calibrate, fixed_names=fixed_names)
-    if not calibrate:
+    priors_35mm, guessed = colmap.focal_priors_35mm(database) if calibrate else ([], 0)
+    if not guessed:
+        _map(database, site, sfm_dir, conf, num_images, calibrate=calibrate, fixed_names=fixed_names)
         return
-    priors_35mm = colmap.exif_focal_35mm(start_db)
+    start_db, other = sfm_dir / "mapping-start.db", sfm_dir / "mapping-start"
+    shutil.copyfile(database, start_db)  # before the first mapping's self-calibration writes to it
+    shutil.rmtree(other, ignore_errors=True)
+    other.mkdir()
+    fits = {"guess": _mapping_fit(_map(database, site, sfm_dir, conf, num_images, calibrate=True,
+                                       fixed_names=fixed_names))}  # fmt: skip
     start_35mm = float(np.median(priors_35mm)) if priors_35mm else conf.unknown_focal_35mm
-    other = sfm_dir / "mapping-start"
-    shutil.rmtree(other, ignore_errors=True)
-    if colmap.set_guessed_focals(start_db, start_35mm):
-        other.mkdir()
-        _map(start_db, site, other, conf, num_images, calibrate=calibrate, fixed_names=fixed_names)
-        fits = {"guess": _mapping_fit(sfm_dir), "start": _mapping_fit(other)}
-        kept = "start" if fits["start"] > fits["guess"] else "guess"
-        log.info("sfm: cameras without a focal length prior started at COLMAP's guess map %d images at %.3f px, "
-                 "at %.1f mm (35 mm equivalent) %d at %.3f px: %s kept", fits["guess"][0], -fits["guess"][1],
-                 start_35mm, fits["start"][0], -fits["start"][1],
-                 "COLMAP's guess" if kept == "guess" else "the latter")  # fmt: skip
-        if kept == "start":
-            for d in _submodel_dirs(sfm_dir):
-                shutil.rmtree(d)
-            for d in _submodel_dirs(other):
-                shutil.move(d, sfm_dir / d.name)
-    shutil.rmtree(other, ignore_errors=True)
+    colmap.set_guessed_focals(start_db, start_35mm)
+    fits["start"] = _mapping_fit(_map(start_db, site, other, conf, num_images, calibrate=True, fixed_names=fixed_names))
+    kept = "start" if fits["start"] > fits["guess"] else "guess"
+    log.info("sfm: cameras without a focal length prior started at COLMAP's guess map %d images at %.3f px, "
+             "at %.1f mm (35 mm equivalent) %d at %.3f px: %s kept", fits["guess"][0], -fits["guess"][1],
+             start_35mm, fits["start"][0], -fits["start"][1],
+             "COLMAP's guess" if kept == "guess" else "the latter")  # fmt: skip
+    if kept == "start":
+        for d in _submodel_dirs(sfm_dir):
+            shutil.rmtree(d)
+        for d in _submodel_dirs(other):
+            shutil.move(d, sfm_dir / d.name)
+    shutil.rmtree(other)
     start_db.unlink()
 
 
-def _mapping_fit(sfm_dir: Path) -> tuple[int, float]:
+def _mapping_fit(recs: Mapping[int, pycolmap.Reconstruction]) -> tuple[int, float]:
     """How well a mapping's models fit: the images they register, and minus the mean reprojection error
     (px) over all their observations (larger is better)."""
-    recs = [pycolmap.Reconstruction(d) for d in _submodel_dirs(sfm_dir)]
-    observations = sum(r.compute_num_observations() for r in recs)
-    error = sum(r.compute_mean_reprojection_error() * r.compute_num_observations() for r in recs)
-    return len({r.image(i).name for r in recs for i in r.reg_image_ids()}), -error / max(observations, 1)
+    observations = sum(r.compute_num_observations() for r in recs.values())
+    error = sum(r.compute_mean_reprojection_error() * r.compute_num_observations() for r in recs.values())
+    return len(_registered_names(recs)), -error / max(observations, 1)
 
 
 def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images: int, calibrate: bool,
-         fixed_names: Collection[str] = ()) -> None:  # fmt: skip
+         fixed_names: Collection[str] = ()) -> dict[int, pycolmap.Reconstruction]:  # fmt: skip
+    """Every model the mapper finds (self-calibrating first with ``calibrate``), written to
+    ``sfm_dir/<id>/`` by decreasing size; the models by id."""
     for d in sfm_dir.iterdir():
         if d.is_dir() and (d.name.isdigit() or d.name == "mapper"):
             shutil.rmtree(d)
@@ -467,7 +467,8 @@ def _map(database: Path, site: Site, sfm_dir: Path, conf: SfmConfig, num_images:
                 else:
                     log.info("sfm: camera %d self-calibrated on %d images: %s", camera_id, largest.num_reg_images(),
                              ", ".join(f"{v:.4g}" for v in params))  # fmt: skip
-    ordered_recs = sorted(recs.values(), key=lambda r: -r.num_reg_images())
-    for k, rec in enumerate(ordered_recs):
+    ordered = dict(enumerate(sorted(recs.values(), key=lambda r: -r.num_reg_images())))
+    for k, rec in ordered.items():
         write_submodel(rec, k, sfm_dir / str(k))
     shutil.rmtree(sfm_dir / "mapper", ignore_errors=True)
+    return ordered
