@@ -44,13 +44,17 @@ def _plane_site(root, blend, px_from_xy):
     return root, texture, px_from_xy, SearchArea(root, frame, (raster,), tuple(tile_raster(raster, 0, frame)))
 
 
-@pytest.fixture(scope="module")
-def plane(tmp_path_factory):
-    """Grass and paving in smooth random patches on [-40, 40]^2 m."""
+def patches_plane(root):
+    """Grass and paving in smooth random patches on [-40, 40]^2 m: ``_plane_site``'s tuple."""
     rng = np.random.default_rng(5)
     blend = cv2.GaussianBlur(rng.uniform(0, 1, (800, 800)).astype(np.float32), (0, 0), 15.0)
     blend = np.clip((blend - blend.mean()) / (4 * blend.std()) + 0.5, 0, 1)  # std 0.25
-    return _plane_site(tmp_path_factory.mktemp("plane"), blend, np.array([[10.0, 0, 399.5], [0, -10.0, 399.5]]))
+    return _plane_site(root, blend, np.array([[10.0, 0, 399.5], [0, -10.0, 399.5]]))
+
+
+@pytest.fixture(scope="module")
+def plane(tmp_path_factory):
+    return patches_plane(tmp_path_factory.mktemp("plane"))
 
 
 @pytest.fixture(scope="module")

@@ -38,6 +38,6 @@ def test_a_killed_crossview_run_redoes_only_the_images_it_had_not_finished(campu
     assert f"resumed: {finished} of {n} images finished by an earlier run, {n - finished} redone" in caplog.text
     written = sorted(p.relative_to(whole) for p in (whole / "crossview").rglob("*") if p.is_file())
     assert written == sorted(p.relative_to(cut) for p in (cut / "crossview").rglob("*") if p.is_file())
-    assert len(written) == n + 2  # hypotheses, config and a prediction per image; the resume folder gone
+    assert len(written) == n + 3  # hypotheses, config, gravity check and a prediction per image; the resume folder gone
     for path in written:
         assert (whole / path).read_bytes() == (cut / path).read_bytes(), path

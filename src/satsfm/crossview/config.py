@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from satsfm.crossview.classical.config import ClassicalConfig
+from satsfm.crossview.gravity import GravityConfig
 from satsfm.errors import SatsfmError
 from satsfm.gps.source import GPS_BACKEND, GpsConfig
 from satsfm.learned.config import LearnedConfig
@@ -67,6 +68,9 @@ class CrossviewConfig:
     """Overlap of neighbouring cells."""
     seed: int = 0
     """Seed of the backend's random choices (the vanishing point's RANSAC; the simulation's draws)."""
+    gravity: GravityConfig = field(default_factory=GravityConfig)
+    """Whether each submodel's gravity is kept, judged by the pitches its images settle on
+    (``satsfm.crossview.gravity``)."""
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     simulated: SimulatedConfig = field(default_factory=SimulatedConfig)
     learned: LearnedConfig = field(default_factory=LearnedConfig)
@@ -94,6 +98,7 @@ class CrossviewConfig:
             known = ", ".join((*BACKENDS, GPS_BACKEND, *(f"{b}+{GPS_BACKEND}" for b in BACKENDS)))
             raise SatsfmError(f"unknown cross-view backend {self.backend!r} (known: {known})")
         self.gps.validated()
+        self.gravity.validated()
         return self
 
     def backend_conf(self) -> ClassicalConfig | SimulatedConfig | LearnedConfig | EnsembleConfig | None:

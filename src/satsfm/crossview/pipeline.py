@@ -31,9 +31,16 @@ import numpy as np
 from tqdm import tqdm
 
 from satsfm.camera.prior import NO_PRIOR, read_image_cameras
-from satsfm.crossview.backends import Query, SearchArea, backend_settings, make_backend
+from satsfm.crossview.backends import Backend, Query, SearchArea, backend_settings, make_backend
 from satsfm.crossview.config import CrossviewConfig
-from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses, write_hypotheses, write_top1_submission
+from satsfm.crossview.gravity import GravityCheck, check_gravity
+from satsfm.crossview.hypotheses import (
+    HypothesisSet,
+    ImageHypotheses,
+    read_hypotheses,
+    write_hypotheses,
+    write_top1_submission,
+)
 from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
@@ -43,11 +50,13 @@ from satsfm.gps.source import frame_of_fixes, gps_hypotheses, pooled, read_fixes
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import Site, load_site
 from satsfm.sfm.ground import ground_rows_of_submodels
-from satsfm.sfm.submodel import Submodel, gravity_pitch_roll_deg, intrinsics_of_submodels
+from satsfm.sfm.submodel import Submodel, gravity_by_submodel, gravity_pitch_roll_deg, intrinsics_of_submodels
 
 log = logging.getLogger(__name__)
 
 _INTRINSIC_FLOATS = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "p1", "p2")
+WITHOUT_GRAVITY = "images-without-gravity"
+"""Where the images matched again without their submodel's gravity are kept as they finish."""
 
 
 def search_area(site: Site, conf: CrossviewConfig) -> SearchArea:
@@ -86,6 +95,25 @@ def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: s
             k, source = None, NO_PRIOR  # unreadable: the backend says so
         queries.append(Query(path.stem, path, k, source, gravity.get(path.stem), ground_rows.get(path.stem)))
     return queries
+
+
+def _without_rejected_gravity(queries: Sequence[Query], images: dict[str, ImageHypotheses],
+                              checks: Sequence[GravityCheck], backend: Backend, area: SearchArea, cv_dir: Path,
+                              settings: dict, executor: Executor | None) -> dict[str, ImageHypotheses]:  # fmt: skip
+    """``images`` with those of each submodel whose gravity was not kept matched again without it, their
+    status saying so (``satsfm.crossview.gravity``)."""
+    rejected = {stem: check for check in checks if not check.kept for stem in check.stems}
+    for check in checks:
+        log.info("crossview: %s", check.describe() + ("" if check.kept else "; its images matched again without it"))
+    if not rejected:
+        return images
+    redo = [replace(q, gravity_pitch_roll_deg=None) for q in queries if q.stem in rejected]
+    with tqdm(total=len(redo), desc="crossview without gravity", unit="img", leave=False, disable=None) as bar:
+        store = ImageStore(cv_dir / WITHOUT_GRAVITY, settings | {"without_gravity": sorted(rejected)},
+                           lambda stem: bar.update())  # fmt: skip
+        again = backend.localize_all(redo, area, store, executor)
+    return {stem: replace(again[stem], status=f"{rejected[stem].describe()}; {again[stem].status}")
+            if stem in again else hyps for stem, hyps in images.items()}  # fmt: skip
 
 
 def _queries_digest(queries: Sequence[Query]) -> str:
@@ -131,6 +159,7 @@ def run(
             log.info("crossview: reusing %s", folder / "hypotheses.json")
             return read_hypotheses(hyp_path)
     config_path = cv_dir / "config.json"
+    (cv_dir / "gravity.json").unlink(missing_ok=True)  # an earlier run's, written again below when checked
     started = time.perf_counter()
     fixes, notes = read_fixes(site.image_paths) if conf.with_gps else ({}, {})
     if backend is None:
@@ -152,6 +181,12 @@ def run(
         if store.resumed:
             log.info("crossview: resumed: %d of %d images finished by an earlier run, %d redone", store.resumed,
                      len(queries), store.done)  # fmt: skip
+        if conf.gravity.check and submodels:
+            sources = {stem: sub for stem, (sub, _, _) in gravity_by_submodel(submodels).items()}
+            checks = check_gravity(queries, sources, images, conf.gravity)
+            images = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir, settings, executor)
+            write_json(cv_dir / "gravity.json", {"config": asdict(conf.gravity),
+                                                 "submodels": [c.record() for c in checks]})  # fmt: skip
         if conf.with_gps:
             images = pooled(images, gps_hypotheses(site.stems, fixes, notes, frame, conf.gps))
         where = f"{len(area.cells)} cells in {len(area.rasters)} raster(s)" + (
@@ -160,7 +195,8 @@ def run(
     write_hypotheses(hyp_path, hyps)
     write_top1_submission(cv_dir / "submission" / site.name, hyps)
     write_json(config_path, settings)
-    shutil.rmtree(cv_dir / "images", ignore_errors=True)  # finished: the stage as a whole is reused from here on
+    for kept in ("images", WITHOUT_GRAVITY):  # finished: the stage as a whole is reused from here on
+        shutil.rmtree(cv_dir / kept, ignore_errors=True)
     sources = Counter(q.intrinsics_source for q in queries)
     log.info(
         "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %s, top-%d each, %.1f s -> %s",

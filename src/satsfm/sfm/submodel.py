@@ -183,13 +183,19 @@ def gravity_pitch_roll_deg(submodels: Iterable[Submodel]) -> dict[str, tuple[flo
     """Each registered image's pitch and roll about its submodel's up (the first submodel holding it),
     for the cross-view matcher; images of a submodel.json without them are left out, and so are the
     submodels without a trusted up (``has_trusted_up``): there the matcher searches pitch instead."""
-    out: dict[str, tuple[float, float]] = {}
+    return {stem: (pitch, roll) for stem, (_, pitch, roll) in gravity_by_submodel(submodels).items()}
+
+
+def gravity_by_submodel(submodels: Iterable[Submodel]) -> dict[str, tuple[int, float, float]]:
+    """``gravity_pitch_roll_deg`` with the id of the submodel each image's gravity comes from: stem ->
+    (submodel id, pitch deg, roll deg)."""
+    out: dict[str, tuple[int, float, float]] = {}
     for sub in submodels:
         if not has_trusted_up(sub):
             continue
         for im in sub.images:
             if im.pitch_deg is not None and im.roll_deg is not None:
-                out.setdefault(Path(im.name).stem, (im.pitch_deg, im.roll_deg))
+                out.setdefault(Path(im.name).stem, (sub.id, im.pitch_deg, im.roll_deg))
     return out
 
 
