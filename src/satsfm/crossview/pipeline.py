@@ -9,10 +9,12 @@ interrupted run the images it finished (``satsfm.crossview.store``).
 Each image's camera is the user's calibration, else its SfM camera when a submodel registered it, else
 its EXIF prior (``satsfm.camera.prior``), else unknown. Given SfM submodels, each registered image's pitch
 and roll come from its submodel's gravity (``sfm.submodel.gravity_pitch_roll_deg``) instead of the
-backend's own search, and where its ground ends from the points it observes
-(``sfm.ground.ground_rows_of_submodels``). With ``gps`` (alone or pooled, ``satsfm.gps.source``) each
-image's EXIF GPS fix is a hypothesis too; alone, the site needs no raster (its frame is then at the
-fixes' median). Nothing here reads the site's ``reference/``.
+backend's own search, unless the pitches its images settle on reject that gravity
+(``satsfm.crossview.gravity``: they are then matched again without it, ``OUT/crossview/gravity.json``),
+and where its ground ends from the points it observes (``sfm.ground.ground_rows_of_submodels``). With
+``gps`` (alone or pooled, ``satsfm.gps.source``) each image's EXIF GPS fix is a hypothesis too; alone, the
+site needs no raster (its frame is then at the fixes' median). Nothing here reads the site's
+``reference/``.
 """
 
 from __future__ import annotations
@@ -99,21 +101,22 @@ def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: s
 
 def _without_rejected_gravity(queries: Sequence[Query], images: dict[str, ImageHypotheses],
                               checks: Sequence[GravityCheck], backend: Backend, area: SearchArea, cv_dir: Path,
-                              settings: dict, executor: Executor | None) -> dict[str, ImageHypotheses]:  # fmt: skip
+                              settings: dict, executor: Executor | None,
+                              ) -> tuple[dict[str, ImageHypotheses], int]:  # fmt: skip
     """``images`` with those of each submodel whose gravity was not kept matched again without it, their
-    status saying so (``satsfm.crossview.gravity``)."""
+    status saying so (``satsfm.crossview.gravity``), and how many were."""
     rejected = {stem: check for check in checks if not check.kept for stem in check.stems}
     for check in checks:
         log.info("crossview: %s", check.describe() + ("" if check.kept else "; its images matched again without it"))
     if not rejected:
-        return images
+        return images, 0
     redo = [replace(q, gravity_pitch_roll_deg=None) for q in queries if q.stem in rejected]
     with tqdm(total=len(redo), desc="crossview without gravity", unit="img", leave=False, disable=None) as bar:
         store = ImageStore(cv_dir / WITHOUT_GRAVITY, settings | {"without_gravity": sorted(rejected)},
                            lambda stem: bar.update())  # fmt: skip
         again = backend.localize_all(redo, area, store, executor)
     return {stem: replace(again[stem], status=f"{rejected[stem].describe()}; {again[stem].status}")
-            if stem in again else hyps for stem, hyps in images.items()}  # fmt: skip
+            if stem in again else hyps for stem, hyps in images.items()}, len(again)  # fmt: skip
 
 
 def _queries_digest(queries: Sequence[Query]) -> str:
@@ -162,6 +165,7 @@ def run(
     (cv_dir / "gravity.json").unlink(missing_ok=True)  # an earlier run's, written again below when checked
     started = time.perf_counter()
     fixes, notes = read_fixes(site.image_paths) if conf.with_gps else ({}, {})
+    regravitated = 0  # images matched again without their submodel's gravity
     if backend is None:
         frame = site_frame([GeoRaster(p) for p in site.raster_paths]) if site.raster_paths else frame_of_fixes(fixes)
         log.info("crossview: backend %s: no cross-view matching, each image's EXIF GPS fix alone", conf.backend)
@@ -184,7 +188,8 @@ def run(
         if conf.gravity.check and submodels:
             sources = {stem: sub for stem, (sub, _, _) in gravity_by_submodel(submodels).items()}
             checks = check_gravity(queries, sources, images, conf.gravity)
-            images = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir, settings, executor)
+            images, regravitated = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir,
+                                                             settings, executor)  # fmt: skip
             write_json(cv_dir / "gravity.json", {"config": asdict(conf.gravity),
                                                  "submodels": [c.record() for c in checks]})  # fmt: skip
         if conf.with_gps:
@@ -199,9 +204,11 @@ def run(
         shutil.rmtree(cv_dir / kept, ignore_errors=True)
     sources = Counter(q.intrinsics_source for q in queries)
     log.info(
-        "crossview %s: %d images (cameras: %s; %d with SfM gravity, %d with SfM ground), %s, top-%d each, %.1f s -> %s",
+        "crossview %s: %d images (cameras: %s; %d with SfM gravity and %d matched again without theirs, %d with SfM "
+        "ground), %s, top-%d each, %.1f s -> %s",
         conf.backend, len(images), ", ".join(f"{n} {src}" for src, n in sorted(sources.items())),
-        sum(q.gravity_pitch_roll_deg is not None for q in queries), sum(q.ground_rows_px is not None for q in queries),
+        sum(q.gravity_pitch_roll_deg is not None for q in queries) - regravitated, regravitated,
+        sum(q.ground_rows_px is not None for q in queries),
         where, conf.top_k, time.perf_counter() - started, cv_dir,
     )  # fmt: skip
     return hyps
