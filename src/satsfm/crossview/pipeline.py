@@ -158,6 +158,7 @@ def run(
         if (folder / "hypotheses.json").exists() and (folder / "config.json").exists() \
                 and read_json_object(folder / "config.json") == settings:  # fmt: skip
             if folder != cv_dir:
+                (cv_dir / "gravity.json").unlink(missing_ok=True)  # an earlier run's; the copy brings its own
                 shutil.copytree(folder, cv_dir, dirs_exist_ok=True)
             log.info("crossview: reusing %s", folder / "hypotheses.json")
             return read_hypotheses(hyp_path)
