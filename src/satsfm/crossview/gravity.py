@@ -8,7 +8,8 @@ searched range and they scatter over it. A submodel with at least ``min_images``
 ``min_agreeing_fraction`` of which settle within ``agreement_deg`` of its pitch, hands no gravity on:
 its images are matched again without it (the backend's vertical vanishing point or pitch search). A
 backend that takes the gravity as it is (``learned``) settles on it by construction, so its submodels
-always keep theirs. Measurements: docs/experiments.md.
+always keep theirs; the ``ensemble``'s pitch is that of the part whose hypothesis leads, so its views
+where ``learned`` leads count as settled. Measurements: docs/experiments.md.
 """
 
 from __future__ import annotations

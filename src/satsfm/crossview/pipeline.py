@@ -166,7 +166,7 @@ def run(
     (cv_dir / "gravity.json").unlink(missing_ok=True)  # an earlier run's, written again below when checked
     started = time.perf_counter()
     fixes, notes = read_fixes(site.image_paths) if conf.with_gps else ({}, {})
-    regravitated = 0  # images matched again without their submodel's gravity
+    matched_again = 0  # images matched again without their submodel's gravity
     if backend is None:
         frame = site_frame([GeoRaster(p) for p in site.raster_paths]) if site.raster_paths else frame_of_fixes(fixes)
         log.info("crossview: backend %s: no cross-view matching, each image's EXIF GPS fix alone", conf.backend)
@@ -189,8 +189,8 @@ def run(
         if conf.gravity.check and submodels:
             sources = {stem: sub for stem, (sub, _, _) in gravity_by_submodel(submodels).items()}
             checks = check_gravity(queries, sources, images, conf.gravity)
-            images, regravitated = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir,
-                                                             settings, executor)  # fmt: skip
+            images, matched_again = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir,
+                                                              settings, executor)  # fmt: skip
             write_json(cv_dir / "gravity.json", {"config": asdict(conf.gravity),
                                                  "submodels": [c.record() for c in checks]})  # fmt: skip
         if conf.with_gps:
@@ -208,7 +208,7 @@ def run(
         "crossview %s: %d images (cameras: %s; %d with SfM gravity and %d matched again without theirs, %d with SfM "
         "ground), %s, top-%d each, %.1f s -> %s",
         conf.backend, len(images), ", ".join(f"{n} {src}" for src, n in sorted(sources.items())),
-        sum(q.gravity_pitch_roll_deg is not None for q in queries) - regravitated, regravitated,
+        sum(q.gravity_pitch_roll_deg is not None for q in queries) - matched_again, matched_again,
         sum(q.ground_rows_px is not None for q in queries),
         where, conf.top_k, time.perf_counter() - started, cv_dir,
     )  # fmt: skip
