@@ -88,6 +88,9 @@ class Backend(Protocol):
 
     name: str
     simulation: bool
+    searches_pitch: bool
+    """Whether it searches the pitch about a query's gravity (what judges the gravity:
+    ``satsfm.crossview.gravity``)."""
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses: ...
 

@@ -62,6 +62,7 @@ def calibration_file(conf: CrossviewConfig) -> Path:
 class EnsembleBackend:
     name = NAME
     simulation = False
+    searches_pitch = True  # its classical part does
 
     def __init__(self, conf: CrossviewConfig) -> None:
         path = calibration_file(conf)

@@ -6,10 +6,11 @@ a right gravity most of a submodel's images settle on its own pitch; about a wro
 or tilted as a whole, so that every image's pitch is wrong together) the right pitch lies outside the
 searched range and they scatter over it. A submodel with at least ``min_images`` images, fewer than
 ``min_agreeing_fraction`` of which settle within ``agreement_deg`` of its pitch, hands no gravity on:
-its images are matched again without it (the backend's vertical vanishing point or pitch search). A
-backend that takes the gravity as it is (``learned``) settles on it by construction, so its submodels
-always keep theirs; the ``ensemble``'s pitch is that of the part whose hypothesis leads, so its views
-where ``learned`` leads count as settled. Measurements: docs/experiments.md.
+its images are matched again without it (the backend's vertical vanishing point or pitch search). Only
+a backend that searches the pitch (``Backend.searches_pitch``) is judged this way: ``learned`` takes the
+gravity as it is and ``simulated`` gives the truth's pitch, so their submodels keep theirs; the
+``ensemble``'s pitch is that of the part whose hypothesis leads, so its views where ``learned`` leads
+count as settled. Measurements: docs/experiments.md.
 """
 
 from __future__ import annotations

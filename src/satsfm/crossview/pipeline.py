@@ -186,7 +186,7 @@ def run(
         if store.resumed:
             log.info("crossview: resumed: %d of %d images finished by an earlier run, %d redone", store.resumed,
                      len(queries), store.done)  # fmt: skip
-        if conf.gravity.check and submodels:
+        if conf.gravity.check and submodels and backend.searches_pitch:
             sources = {stem: sub for stem, (sub, _, _) in gravity_by_submodel(submodels).items()}
             checks = check_gravity(queries, sources, images, conf.gravity)
             images, matched_again = _without_rejected_gravity(queries, images, checks, backend, area, cv_dir,

@@ -72,6 +72,7 @@ def doppelganger_motion(area: SearchArea, rng: np.random.Generator) -> Similarit
 class SimulatedBackend:
     name = NAME
     simulation = True
+    searches_pitch = False
 
     def __init__(self, top_k: int, seed: int, conf: SimulatedConfig) -> None:
         if top_k < 1:

@@ -244,6 +244,7 @@ def fine_poses(fine: Any, embedded: Embedded, features: Any,
 class LearnedBackend:
     name = NAME
     simulation = False
+    searches_pitch = False
 
     def __init__(self, top_k: int, seed: int, conf: LearnedConfig) -> None:
         if top_k < 1:

@@ -51,6 +51,7 @@ class ClassicalBackend:
 
     name = NAME
     simulation = False
+    searches_pitch = True
 
     def __init__(self, top_k: int, seed: int, conf: ClassicalConfig) -> None:
         """``top_k`` hypotheses per image; ``seed``: the vanishing point's RANSAC (a generator seeded anew
