@@ -119,17 +119,15 @@ def test_a_split_part_at_another_scale_that_is_a_region_of_its_own_gets_its_own_
             assert np.linalg.norm(placed - true_p[odd], axis=1).max() <= 2.0
 
 
-def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
+def _glued_street(rng):
     """40 views placed right and 12 that SfM glued onto their look-alike twin (turned 180 deg about the
-    block's centre). Six of the 12 have their top-1 right and their twin second, the other six the
-    reverse; the first six carry a phone fix (8 m, 1-sigma) at the truth, and so do half of the 40, a
-    fifth of those fixes 50-500 m off. Every image has a hypothesis that agrees with where the submodel
-    puts it, so without the rule none is an outlier and the six stay about 40 m off; with it, they split
-    off and land within 5 m, and the 40 all stay within 5 m."""
-    rng = np.random.default_rng(3)
+    block's centre): levelled centres and yaws, the truth's positions, hypotheses ``(52, 3)`` (top-1, a
+    second, a third column for fixes: empty), the glued views and the six of them (every other one)
+    whose top-1 is right, their twin second (the other six the reverse)."""
     q, yaw = _scene(rng, 52, (0.0, 0.0))
     q[:, 0] *= 4.0  # a 40-unit street
-    glued, top1_right = np.arange(40, 52), np.arange(40, 46)
+    glued = np.arange(40, 52)
+    top1_right, second = glued[::2], glued[1::2]  # the others' top-1 is the twin
     truth_q, truth_yaw = q.copy(), yaw.copy()
     truth_q[glued] = 2 * np.array([20.0, 8.0]) - q[glued]  # truly on the other side of the block
     truth_yaw[glued] = yaw[glued] + 180.0
@@ -137,13 +135,52 @@ def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
     twin_p, twin_h = TRUTH.apply(q), TRUTH.heading_deg(yaw)  # where the glued model puts them
     en = np.full((52, 3, 2), np.nan)
     hd = np.full((52, 3), np.nan)
-    sigma = np.zeros((52, 3))
-    rank = np.tile([0, 1, 0], (52, 1))
     en[:, 0], hd[:, 0] = true_p + rng.normal(0, 1.0, (52, 2)), true_h + rng.normal(0, 2.0, 52)
     en[:, 1], hd[:, 1] = rng.uniform(-150, 150, (52, 2)) + TRUTH.translation, rng.uniform(-180, 180, 52)
     en[glued, 1], hd[glued, 1] = twin_p[glued], twin_h[glued]
-    second = glued[6:]  # their top-1 is the twin
     en[second, :2], hd[second, :2] = en[second, 1::-1].copy(), hd[second, 1::-1].copy()
+    return q, yaw, true_p, en, hd, glued, top1_right
+
+
+def _placement_errors(q, yaw, hyps, conf, true_p):
+    """The parts, and each image's distance (m) from its truth where its part puts it."""
+    parts = align_with_splits(q, yaw, hyps, conf)
+    placed = np.full((len(q), 2), np.nan)
+    for part in parts:
+        placed[part.images] = part.similarity.apply(q[part.images])
+    print(f"parts {[(p.path, len(p.images), p.reason[:30]) for p in parts]}")
+    return parts, np.linalg.norm(placed - true_p, axis=1)
+
+
+def test_images_whose_top_1_disagrees_leave_a_look_alike_placement():
+    """The glued street without fixes: every image has a hypothesis that agrees with where the submodel
+    puts it, so without the rule none is an outlier and the six glued views whose top-1 is right stay
+    about 40 m off; with it, they split off, agree among themselves and land within 5 m. The six whose
+    top-1 is the twin and the 40 stay with the submodel, unflagged, the 40 within 5 m; three of the 40
+    whose top-1 is off on its own (their second right) go back to the submodel unflagged."""
+    rng = np.random.default_rng(4)
+    q, yaw, true_p, en, hd, glued, top1_right = _glued_street(rng)
+    lone = np.array([3, 17, 29])
+    en[lone, :2], hd[lone, :2] = en[lone, 1::-1].copy(), hd[lone, 1::-1].copy()
+    hyps = Hypotheses(en[:, :2], wrap_deg(hd[:, :2]))
+    _, off = _placement_errors(q, yaw, hyps, AlignConfig(outlier_by_top1=False), true_p)
+    parts, on = _placement_errors(q, yaw, hyps, AlignConfig(), true_p)
+    assert off[top1_right].min() >= 30.0
+    assert on[top1_right].max() <= 5.0 and on[:40].max() <= 5.0
+    own = [p for p in parts if set(top1_right) <= set(p.images)]
+    assert len(own) == 1 and own[0].path != "0" and not own[0].inherited and not own[0].outlier.any()
+    assert set(lone) | set(glued[1::2]) <= set(parts[0].images) and not parts[0].outlier.any()
+
+
+def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
+    """The glued street: the six glued views whose top-1 is right carry a phone fix (8 m, 1-sigma) at the
+    truth, and so do half of the 40, a fifth of those fixes 50-500 m off. With the top-1 rule off (the
+    test above), without the fix rule none is an outlier and the six stay about 40 m off; with it, they
+    split off and land within 5 m, and the 40 all stay within 5 m."""
+    rng = np.random.default_rng(3)
+    q, yaw, true_p, en, hd, glued, top1_right = _glued_street(rng)
+    sigma = np.zeros((52, 3))
+    rank = np.tile([0, 1, 0], (52, 1))
     with_fix = np.concatenate([np.arange(0, 40, 2), top1_right])
     en[with_fix, 2] = true_p[with_fix] + rng.normal(0, 8.0, (len(with_fix), 2))
     far = rng.choice(np.arange(0, 40, 2), 4, replace=False)
@@ -151,14 +188,8 @@ def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
     en[far, 2] = true_p[far] + rng.uniform(50, 500, (4, 1)) * np.stack([np.cos(bearing), np.sin(bearing)], -1)
     sigma[with_fix, 2] = 8.0
     hyps = Hypotheses(en, wrap_deg(hd), sigma, rank)
-    errors = {}
-    for rule in (False, True):
-        parts = align_with_splits(q, yaw, hyps, AlignConfig(outlier_by_fix=rule))
-        placed = np.full((52, 2), np.nan)
-        for part in parts:
-            placed[part.images] = part.similarity.apply(q[part.images])
-        errors[rule] = np.linalg.norm(placed - true_p, axis=1)
-        print(f"rule {rule}: parts {[(p.path, len(p.images), p.reason[:30]) for p in parts]}")
+    errors = {rule: _placement_errors(q, yaw, hyps, AlignConfig(outlier_by_fix=rule, outlier_by_top1=False),
+                                      true_p)[1] for rule in (False, True)}  # fmt: skip
     assert errors[False][top1_right].min() >= 30.0
     assert errors[True][top1_right].max() <= 5.0
     assert errors[True][:40].max() <= 5.0 and errors[False][:40].max() <= 5.0

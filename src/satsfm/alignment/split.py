@@ -5,9 +5,13 @@ when none of its hypotheses lies within ``outlier_threshold_m`` (15 m; a hypothe
 uncertainty ``u``: ``max(15 m, sigma_reach * u)``) of where the similarity puts it with a heading that
 agrees (a position-only one agrees with any), or when its position fix (a phone's GPS: a position-only
 hypothesis with a stated uncertainty) and its cross-view top-1 both disagree, whatever a lower-rank
-hypothesis says (a look-alike's twin, where SfM glued the image). When at least
-``min_outliers_to_split`` (3) images are outliers, the submodel may hold two sub-scenes wrongly glued
-together (doppelgangers): its outliers become a new part, keeping their SfM poses, aligned recursively.
+hypothesis says (a look-alike's twin, where SfM glued the image). An image whose cross-view top-1
+disagrees while a lower-rank hypothesis agrees (the twin again, or a top-1 gone astray on its own) is
+split off with them, and goes back to the submodel, unflagged, when its part finds no similarity of its
+own or one that none of its other hypotheses agrees with. When at least ``min_outliers_to_split`` (3)
+images are split off, the submodel may hold two sub-scenes wrongly glued together (doppelgangers): they
+become a new part, keeping their SfM poses, aligned recursively on their hypotheses less those that
+agreed with the submodel's similarity (what glued them there).
 A part whose own consensus is reliable gets its own similarity when it is at its parent's scale (a piece
 of the same reconstruction) or when it is a region of the reconstruction of its own, most of the 3D
 points its images observe unseen by the submodel's other images (a piece glued on by look-alikes, or
@@ -61,6 +65,10 @@ class AlignConfig:
     """An image whose position fix (a position-only hypothesis with a stated uncertainty: a phone's GPS)
     and cross-view top-1 both disagree with the similarity is an outlier even where a lower-rank
     hypothesis agrees (a look-alike's: two independent sources against one)."""
+    outlier_by_top1: bool = True
+    """An image whose cross-view top-1 disagrees with the similarity is split off with the outliers even
+    where a lower-rank hypothesis agrees; where its part does not place it by another of its hypotheses,
+    it goes back to its parent unflagged."""
     max_depth: int = 4
     """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
@@ -124,6 +132,13 @@ def _against_fix_and_top1(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
     return fix.any(axis=1) & top1.any(axis=1) & ~(within & fix).any(axis=1) & ~(within & top1).any(axis=1)
 
 
+def _top1_against(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
+    """(N,) the images whose headed top-1 is not ``within`` reach ((N, K))."""
+    valid = np.isfinite(hyps.east_north_m).all(axis=-1)
+    top1 = valid & ~np.isnan(hyps.heading_deg) & (hyps.ranks == 0)
+    return top1.any(axis=1) & ~(within & top1).any(axis=1)
+
+
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
                       path: str = "0", depth: int = 0, carry_outliers: bool = True,
                       covisibility: Covisibility | None = None) -> list[AlignedPart]:  # fmt: skip
@@ -149,13 +164,17 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     outlier = ~within.any(axis=1)
     if conf.outlier_by_fix:
         outlier |= _against_fix_and_top1(hyps, within)
-    if outlier.sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
+    off_top1 = ~outlier & _top1_against(hyps, within) if conf.outlier_by_top1 else np.zeros(len(q), bool)
+    if (outlier | off_top1).sum() < conf.min_outliers_to_split or depth >= conf.max_depth:
         return [AlignedPart(path, images, sim, result.confidence, "ok", outlier)]
-    keep = np.nonzero(~outlier)[0]
-    split = np.nonzero(outlier)[0]
+    keep = np.nonzero(~outlier & ~off_top1)[0]
+    split = np.nonzero(outlier | off_top1)[0]
     parts = [AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))]
-    for part in align_with_splits(q[split], yaw_deg[split], hyps.rows(split), conf, f"{path}.1", depth + 1,
-                                  carry_outliers, covisibility and covisibility.rows(split)):  # fmt: skip
+    back: list[int] = []
+    # what agrees with this similarity glued them here: the split-off part is judged on the rest
+    rest = hyps.rows(split).without(within[split])
+    for part in align_with_splits(q[split], yaw_deg[split], rest, conf, f"{path}.1", depth + 1, carry_outliers,
+                                  covisibility and covisibility.rows(split)):  # fmt: skip
         members = split[part.images]
         reason = part.reason
         if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):
@@ -163,12 +182,23 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
             if shared > conf.max_shared_point_fraction:
                 reason = (f"scale {part.similarity.scale:.3g} is not the parent's {sim.scale:.3g}, "
                           f"{shared:.0%} of its points seen by the rest")  # fmt: skip
-        if part.similarity is not None and reason == "ok":
-            parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", part.outlier))
-        elif carry_outliers:  # not a sub-scene of its own: keep the parent's similarity, flagged
+        placed = part.similarity is not None and reason == "ok"
+        # an image split off by its top-1 alone, whose hypotheses agree with nothing there, goes back
+        back_here = off_top1[members] & (part.outlier if placed else True)
+        back.extend(members[back_here].tolist())
+        members, flagged = members[~back_here], part.outlier[~back_here]
+        if not len(members):
+            continue
+        if placed:
+            parts.append(AlignedPart(part.path, members, part.similarity, part.confidence, "ok", flagged))
+            continue
+        if carry_outliers:  # not a sub-scene of its own: keep the parent's similarity, flagged
             parts.append(AlignedPart(part.path, members, sim, result.confidence, f"outliers of {path} ({reason})",
                                      np.ones(len(members), bool), inherited=True))  # fmt: skip
         else:
             parts.append(AlignedPart(part.path, members, None, 0.0, f"outliers of {path} ({reason}), not carried",
                                      np.ones(len(members), bool)))  # fmt: skip
+    if back:
+        keep = np.sort(np.concatenate([keep, back]))
+        parts[0] = AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))
     return parts

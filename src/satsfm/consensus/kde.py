@@ -132,6 +132,12 @@ class Hypotheses:
         return Hypotheses(self.east_north_m[index], self.heading_deg[index], self.sigma[index], self.ranks[index],
                           self.probabilities[index])  # fmt: skip
 
+    def without(self, missing: np.ndarray) -> Hypotheses:
+        """These hypotheses with those ``missing`` ((N, K) bool) taken out (NaN)."""
+        east_north = np.where(missing[..., None], np.nan, self.east_north_m)
+        return Hypotheses(east_north, np.where(missing, np.nan, self.heading_deg), self.sigma, self.ranks,
+                          self.probabilities)  # fmt: skip
+
     def reach_m(self, threshold_m: float, conf: ConsensusConfig) -> np.ndarray:
         """(N, K) the distance within which each hypothesis is within reach of ``threshold_m``."""
         return np.maximum(threshold_m, conf.sigma_reach * self.sigma)
