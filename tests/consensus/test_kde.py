@@ -279,26 +279,3 @@ def test_calibrated_probabilities_weigh_pooled_sources_on_one_scale():
         result = consensus(q, alpha, hyps)
         offset = result.similarity.apply(q) - true_p
         assert result.reliable and np.abs(np.median(offset, axis=0) - [east_m, 0.0]).max() < 1.5
-
-
-def test_inliers_a_few_metres_off_pull_little_on_the_refined_similarity():
-    """A 40-view loop: 70% of the top-1s within 0.5 m (1-sigma) of the truth, 30% placed 5-9 m off along
-    their view (within the inlier reach of 10 m; headings right). Plain least squares on the inliers is
-    pulled by those; the Cauchy weights of ``refine_loss_m`` let the 70% decide."""
-    rng = np.random.default_rng(7)
-    q, alpha = _walk(40, rng)
-    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
-    en = true_p + rng.normal(0, 0.5, (40, 2))
-    off = rng.uniform(size=40) < 0.3
-    along = np.stack([np.sin(np.radians(true_h)), np.cos(np.radians(true_h))], -1)
-    en[off] -= rng.uniform(5.0, 9.0, (int(off.sum()), 1)) * along[off]
-    hyps = Hypotheses(en[:, None], wrap_deg(true_h + rng.normal(0, 2.0, 40))[:, None])
-    medians = {}
-    for loss_m in (0.0, 1.0):
-        result = consensus(q, alpha, hyps, ConsensusConfig(refine_loss_m=loss_m))
-        pos, _ = _errors(result, q, alpha, true_p, true_h)
-        medians[loss_m] = float(np.median(pos))
-        print(f"refine_loss_m {loss_m}: median {medians[loss_m]:.2f} m, max {pos.max():.2f} m, "
-              f"inliers {result.inliers.sum()}")  # fmt: skip
-        assert result.reliable and result.inliers.sum() == 40
-    assert medians[1.0] <= 0.3 and medians[1.0] <= 0.5 * medians[0.0]

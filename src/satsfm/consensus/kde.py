@@ -17,8 +17,7 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    and ``O`` the mode of a finer KDE there (half-bandwidth cells, then mean shift on the votes); each
    image's hypothesis nearest ``O`` within ``delta`` is its inlier;
 4. refine: least-squares 2-D similarity on the inliers, inliers re-chosen by their residual to it,
-   a few times, each inlier weighted after the first by the Cauchy factor of its residual to the last
-   fit (``refine_loss_m``);
+   a few times;
 5. confidence: ``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2) / N`` after the refinement, about the
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
@@ -79,10 +78,6 @@ class ConsensusConfig:
     winning: with few right hypotheses among many wrong ones, pairs of wrong ones outvote the scale."""
     refine_iterations: int = 3
     """Rounds of the least-squares refinement with the inliers chosen anew."""
-    refine_loss_m: float = 1.0
-    """After the first round, each inlier's weight in the least squares is scaled by the Cauchy factor
-    ``1 / (1 + (r / refine_loss_m)^2)`` of its residual ``r`` (m) to the previous round's fit, so that the
-    inliers a few metres off (within ``inlier_delta_m``) pull little; 0: plain least squares."""
     rank_weight_decay: float = 0.8
     """Hypothesis k (0 = top-1) of a source votes with weight ``decay ** k`` (a calibrated one by its
     probability: ``Hypotheses.prior_weight``)."""
@@ -402,18 +397,12 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
 
     # 4. refine on the inliers
     sim = Similarity.from_yaw(s_star, phi_star, origin)
-    refined = False
     for _ in range(conf.refine_iterations):
         idx = np.nonzero(chosen >= 0)[0]
         if len(idx) < conf.min_inliers:
             break
         pick = (idx, chosen[idx])
-        w = weights[pick]
-        if refined and conf.refine_loss_m > 0:
-            residual_m = np.linalg.norm(p[pick] - sim.apply(q[idx]), axis=-1)
-            w = w / (1.0 + (residual_m / conf.refine_loss_m) ** 2)
-        sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], w, kernel_m[pick], conf)
-        refined = True
+        sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], weights[pick], kernel_m[pick], conf)
         chosen = nearest_within(hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg), reach)
 
     # 5. confidence at the refined consensus
