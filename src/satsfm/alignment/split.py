@@ -124,19 +124,17 @@ class Covisibility:
         return len(mine & rest) / len(mine) if mine else 1.0
 
 
-def _against_fix_and_top1(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
-    """(N,) the images that have a position fix and a headed top-1, neither ``within`` reach ((N, K))."""
-    valid = np.isfinite(hyps.east_north_m).all(axis=-1)
-    fix = valid & np.isnan(hyps.heading_deg) & (hyps.sigma > 0)
-    top1 = valid & ~np.isnan(hyps.heading_deg) & (hyps.ranks == 0)
-    return fix.any(axis=1) & top1.any(axis=1) & ~(within & fix).any(axis=1) & ~(within & top1).any(axis=1)
-
-
 def _top1_against(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
     """(N,) the images whose headed top-1 is not ``within`` reach ((N, K))."""
     valid = np.isfinite(hyps.east_north_m).all(axis=-1)
     top1 = valid & ~np.isnan(hyps.heading_deg) & (hyps.ranks == 0)
     return top1.any(axis=1) & ~(within & top1).any(axis=1)
+
+
+def _against_fix_and_top1(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
+    """(N,) the images that have a position fix and a headed top-1, neither ``within`` reach ((N, K))."""
+    fix = np.isfinite(hyps.east_north_m).all(axis=-1) & np.isnan(hyps.heading_deg) & (hyps.sigma > 0)
+    return fix.any(axis=1) & ~(within & fix).any(axis=1) & _top1_against(hyps, within)
 
 
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
