@@ -3,6 +3,7 @@
 import json
 
 import satsfm.run as run_module
+from satsfm.alignment.split import AlignConfig
 from satsfm.config import RunConfig
 from satsfm.crossview.config import CrossviewConfig
 
@@ -37,3 +38,19 @@ def test_a_second_pass_less_backed_than_the_first_is_set_aside(campus_walk, tmp_
     run_module.run(campus_walk, out, conf)
     assert len(calls) == 2 and (out / "passes.json").stat().st_mtime_ns == before
     assert (out / "second" / "sfm").is_dir()
+
+    # other alignment settings: both passes aligned and chosen between again, neither's SfM nor cross-view
+    # stage redone (the second pass's outputs back in OUT/ to resume, then set aside again); SfM's
+    # summary.json holds the run's timings
+    def stages():
+        return {k: v for name in ("sfm", "crossview") for k, v in _tree(out / "second" / name).items()
+                if not k.endswith("summary.json")}  # fmt: skip
+
+    def stamps():
+        results = [*(out / "second" / "sfm").rglob("*.bin"), out / "second" / "crossview" / "hypotheses.json"]
+        return {f: f.stat().st_mtime_ns for f in results}
+
+    before_stages, before_stamps = stages(), stamps()
+    run_module.run(campus_walk, out, RunConfig(crossview=conf.crossview, align=AlignConfig(min_outliers_to_split=4)))
+    assert len(calls) == 4 and json.loads((out / "passes.json").read_text())["kept"] == "first"
+    assert stages() == before_stages and stamps() == before_stamps and len(before_stamps) >= 4

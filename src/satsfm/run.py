@@ -7,7 +7,8 @@ matches; the cross-view stage runs again on those submodels into ``OUT/crossview
 first when pruning changed none of its inputs). Both passes are aligned (consensus and alignment) and
 the one whose placements more cross-view evidence backs (``alignment_support``) is kept: when it is the
 first, its outputs are copied into ``OUT/`` and the second pass's move to ``OUT/second/``; the choice is
-written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``.
+written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``;
+a rerun with other settings first moves ``OUT/second/`` back, so that both passes resume stage by stage.
 Then, when the site has reference metadata, the evaluation (``satsfm.evaluation.summaries``: the
 paper's variants, tables and plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger``
 "none", or the ``gps`` backend alone: its fixes have no heading to prune by) a single pass runs
@@ -87,6 +88,19 @@ def _keep_first_pass(out_dir: Path, first: Path) -> None:
         shutil.copytree(first / name, out_dir / name)
 
 
+def _restore_second_pass(out_dir: Path) -> None:
+    """Undo ``_keep_first_pass``: the first pass's copies in ``OUT/`` dropped, ``OUT/second/``'s outputs moved
+    back, so that the second pass resumes from what it finished (nothing to undo without ``OUT/second/``)."""
+    second = out_dir / "second"
+    if not second.is_dir():
+        return
+    for name in PASS_OUTPUTS:
+        shutil.rmtree(out_dir / name, ignore_errors=True)
+        if (second / name).exists():
+            shutil.move(second / name, out_dir / name)
+    shutil.rmtree(second)
+
+
 def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
         executor: Executor | None = None) -> dict:  # fmt: skip
     """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
@@ -124,6 +138,8 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             # the choice stands while the settings and the first pass's hypotheses do
             key = hashlib.sha1(settings.encode() + (first / "crossview" / "hypotheses.json").read_bytes()).hexdigest()
             if not passes_path.exists() or read_json_object(passes_path).get("key") != key:
+                if passes_path.exists() and read_json_object(passes_path).get("kept") == "first":
+                    _restore_second_pass(out_dir)  # other settings: the second pass resumes, not redone
                 with timed(timings, "sfm"):
                     priors = priors_from_hypotheses(hyps, *reach)
                     sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors, pairs_from_priors=False,
