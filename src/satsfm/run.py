@@ -137,9 +137,9 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
             passes_path = out_dir / "passes.json"
             # the choice stands while the settings and the first pass's hypotheses do
             key = hashlib.sha1(settings.encode() + (first / "crossview" / "hypotheses.json").read_bytes()).hexdigest()
-            if not passes_path.exists() or read_json_object(passes_path).get("key") != key:
-                if passes_path.exists() and read_json_object(passes_path).get("kept") == "first":
-                    _restore_second_pass(out_dir)  # other settings: the second pass resumes, not redone
+            passes = read_json_object(passes_path) if passes_path.exists() else {}
+            if passes.get("key") != key:
+                _restore_second_pass(out_dir)  # a first pass kept before: the second resumes, not redone
                 with timed(timings, "sfm"):
                     priors = priors_from_hypotheses(hyps, *reach)
                     sfm = sfm_run(site.root, out_dir, conf.sfm, priors=priors, pairs_from_priors=False,
@@ -152,14 +152,13 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                 with timed(timings, "align"):
                     support["second"] = alignment_support(align_run(out_dir, conf.align))
                 kept, other = ("first", "second") if support["first"] > support["second"] else ("second", "first")
-                shutil.rmtree(out_dir / "second", ignore_errors=True)
                 if kept == "first":
                     _keep_first_pass(out_dir, first)
                 log.info("run: kept the %s pass (support %.1f, the %s's %.1f)", kept, support[kept], other,
                          support[other])  # fmt: skip
-                write_json(passes_path, {"kept": kept, "support": support, "key": key})
+                passes = {"kept": kept, "support": support, "key": key}
+                write_json(passes_path, passes)
                 aligned = True
-            passes = read_json_object(passes_path)
     if not aligned:
         with timed(timings, "align"):
             align_run(out_dir, conf.align)
