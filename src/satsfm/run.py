@@ -3,8 +3,9 @@
 SfM submodels, then cross-view hypotheses with each registered image's pitch and roll from its
 submodel's gravity, both into ``OUT/first/``; their top-1s go back to SfM as pose priors that prune
 doppelganger edges (``satsfm.sfm.doppelganger``) and it maps again into ``OUT/sfm/`` from the same
-matches; the cross-view stage runs again on those submodels into ``OUT/crossview/`` (copied from the
-first when pruning changed none of its inputs). Both passes are aligned (consensus and alignment) and
+matches (or copies the first pass's models where the priors cut the pairs it cut); the cross-view stage
+runs again on those submodels into ``OUT/crossview/`` (copied from the first when pruning changed none of
+its inputs). Both passes are aligned (consensus and alignment) and
 the one whose placements more cross-view evidence backs (``alignment_support``) is kept: when it is the
 first, its outputs are copied into ``OUT/`` and the second pass's move to ``OUT/second/``; the choice is
 written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``;

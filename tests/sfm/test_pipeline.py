@@ -1,6 +1,7 @@
 """The SfM stage end to end on small synthetic sites, with real pycolmap."""
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -155,6 +156,31 @@ def test_a_second_pass_prunes_by_priors_from_the_first_passes_matches(campus_wal
     assert np.hypot(back["east_m"] - priors[far].east_m, back["north_m"] - priors[far].north_m) < 10.0
     assert not [p for p in record["pruned"] if far in (Path(n).stem for n in p["names"])]
     assert [s.names for s in pruned.submodels] == [s.names for s in result.submodels]
+
+
+def test_a_second_pass_that_cuts_the_first_passes_pairs_keeps_its_models(campus_walk, walk_run, tmp_path, caplog):
+    """A second pass from the first's matches whose priors cut what the first pass cut (nothing: one
+    image's prior alone judges no pair) maps nothing: its models and their links are the first pass's,
+    file for file, and ``pruned_pairs.json`` says where they came from."""
+    result, out = walk_run
+    record, _ = load_site_record(campus_walk)
+    stem, image = sorted(record["images"].items())[0]
+    priors = {stem: PosePrior(*image["center_grid_m"][:2], image["heading_grid_deg"])}
+    with caplog.at_level(logging.INFO, logger="satsfm.sfm.pipeline"):
+        again = sfm.run(campus_walk, tmp_path, sfm.SfmConfig(num_neighbors=8), priors, pairs_from_priors=False,
+                        matches_from=out)  # fmt: skip
+    assert again.summary["counts"]["pruned_pairs"] == 0 == result.summary["counts"]["pruned_pairs"]
+    assert "its models kept, not mapped again" in caplog.text
+    mapper_logged = ["incremental_pipeline" in "".join(p.read_text() for p in (d / "sfm" / "logs").glob("colmap.log.*"))
+                     for d in (out, tmp_path)]  # fmt: skip
+    assert mapper_logged == [True, False]  # COLMAP's mapper, which logged the first pass's mapping, never ran
+    assert [s.names for s in again.submodels] == [s.names for s in result.submodels]
+    for sub in result.submodels:
+        for name in ("cameras.bin", "images.bin", "points3D.bin", "submodel.json"):
+            assert (tmp_path / "sfm" / sub.path.name / name).read_bytes() == (sub.path / name).read_bytes()
+    links = (tmp_path / "sfm" / "submodel_links.json").read_text()
+    assert links == (out / "sfm" / "submodel_links.json").read_text()
+    assert json.loads((tmp_path / "sfm" / "pruned_pairs.json").read_text())["models_from"] == str(out / "sfm")
 
 
 def test_pruned_models_that_register_fewer_images_give_way_to_the_unpruned(walk_run, tmp_path):

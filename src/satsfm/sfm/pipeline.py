@@ -11,7 +11,8 @@ step and everything after it):
 5. ``mapping``: incremental mapping into every disjoint model, written with its ``submodel.json``, from a
    copy of the database without the pruned pairs (``database.db`` keeps every match), cameras
    self-calibrated (those without a focal length prior from two starts, ``_map_from_starts``); what still
-   relates the models it left apart goes to ``submodel_links.json``.
+   relates the models it left apart goes to ``submodel_links.json``. A run that started from another's
+   matches (``matches_from``) and cut the same pairs as it copies its models instead of mapping again.
 
 Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``submodel_links.json``,
 ``logs/colmap.log.*``, ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing
@@ -234,17 +235,26 @@ def run(
         with timed(timings, "mapping", progress.update):
             if not steps.is_done("mapping"):
                 links_path.unlink(missing_ok=True)  # of the models about to be replaced: redone after mapping
-                calibrate = conf.self_calibrate and any(not spec.fixed for spec, _ in groups)
-                # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches stay
-                # whole for another pruning, and for a second pass that starts from them
-                mapping_db = sfm_dir / "mapping.db"
-                shutil.copyfile(database, mapping_db)
-                colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
-                fixed = {name for spec, group in groups if spec.fixed for name in group}
-                _map_from_starts(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate, fixed_names=fixed)
-                mapping_db.unlink()
-                if matches_from is not None and counts["pruned_pairs"]:
-                    _keep_unpruned_if_they_register_more(Path(matches_from) / "sfm", sfm_dir)
+                source = None if matches_from is None else Path(matches_from) / "sfm"
+                if source is not None and _mapped_alike(source, steps, pruned_record):
+                    _replace_models(source, sfm_dir)
+                    pruned_record["models_from"] = str(source)
+                    write_json(pruned_path, pruned_record)
+                    log.info("sfm: the same %d pair(s) cut as in %s: its models kept, not mapped again",
+                             counts["pruned_pairs"], source)  # fmt: skip
+                else:
+                    calibrate = conf.self_calibrate and any(not spec.fixed for spec, _ in groups)
+                    # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches
+                    # stay whole for another pruning, and for a second pass that starts from them
+                    mapping_db = sfm_dir / "mapping.db"
+                    shutil.copyfile(database, mapping_db)
+                    colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
+                    fixed = {name for spec, group in groups if spec.fixed for name in group}
+                    _map_from_starts(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate,
+                                     fixed_names=fixed)  # fmt: skip
+                    mapping_db.unlink()
+                    if source is not None and counts["pruned_pairs"]:
+                        _keep_unpruned_if_they_register_more(source, sfm_dir)
                 steps.mark("mapping")
     progress.close()
 
@@ -326,6 +336,33 @@ def _copy_matches(source: Path, sfm_dir: Path) -> None:
     write_json(sfm_dir / "steps.json", {step: done[step] for step in STEPS[: STEPS.index("matches") + 1]})
 
 
+def _mapped_alike(source: Path, steps: _Steps, pruned_record: dict) -> bool:
+    """True when ``source`` (the SfM folder whose matches this run copied) mapped what this run is about to
+    map: its steps ran with the same settings and inputs (the pruning's priors aside) and cut the same
+    pairs, so its models are this run's (the mapper is deterministic up to the last bits of a pose)."""
+    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    if any(done.get(step) != steps.keys[step] for step in STEPS if step != "prune"):
+        return False
+    if not (source / "pruned_pairs.json").exists():
+        return False
+    theirs = read_json_object(source / "pruned_pairs.json")
+    if "kept_unpruned_models" in theirs:  # its models were mapped without its cut
+        return False
+
+    def cut(record: dict) -> list:
+        return sorted(tuple(p["names"]) for p in record["pruned"])
+
+    return cut(theirs) == cut(pruned_record)
+
+
+def _replace_models(source: Path, sfm_dir: Path) -> None:
+    """``sfm_dir``'s submodel folders replaced by copies of ``source``'s."""
+    for d in _submodel_dirs(sfm_dir):
+        shutil.rmtree(d)
+    for d in _submodel_dirs(source):
+        shutil.copytree(d, sfm_dir / d.name)
+
+
 def _keep_unpruned_if_they_register_more(source: Path, sfm_dir: Path) -> None:
     """Replace the pruned models in ``sfm_dir`` by ``source``'s when those register more images: cuts that
     cost registrations hit true pairs, where priors were wrong together over a stretch of a walk (the
@@ -339,10 +376,7 @@ def _keep_unpruned_if_they_register_more(source: Path, sfm_dir: Path) -> None:
         return
     log.warning("sfm: the pruned models register %d images, the unpruned ones of %s %d: keeping those", after,
                 source, before)  # fmt: skip
-    for d in _submodel_dirs(sfm_dir):
-        shutil.rmtree(d)
-    for d in _submodel_dirs(source):
-        shutil.copytree(d, sfm_dir / d.name)
+    _replace_models(source, sfm_dir)
     record = read_json_object(sfm_dir / "pruned_pairs.json")
     record["kept_unpruned_models"] = {"from": str(source), "registered_unpruned": before, "registered_pruned": after}
     write_json(sfm_dir / "pruned_pairs.json", record)
