@@ -2,7 +2,9 @@
 
 import json
 import logging
+import os
 import shutil
+import sys
 from pathlib import Path
 
 import cv2
@@ -14,6 +16,7 @@ from satsfm import sfm
 from satsfm.cli import main
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import write_json
+from satsfm.sfm import colmap
 from satsfm.sfm.colmap import VerifiedPair
 from satsfm.sfm.pairs import PosePrior
 from satsfm.sfm.pipeline import _keep_unpruned_if_they_register_more, _registered_names, submodel_links
@@ -87,6 +90,25 @@ def test_pairs_come_from_retrieval_and_logs_go_to_a_file(walk_run):
     assert 14 * 8 / 2 <= len(pairs) < 14 * 13 / 2  # top-8 each, symmetrised, not exhaustive
     assert result.summary["counts"]["pairs"] == len(pairs)
     assert list((out / "sfm" / "logs").glob("colmap.log.*"))
+
+
+def test_colmap_writes_to_its_log_while_satsfm_log_lines_reach_the_terminal(tmp_path, capfd, monkeypatch):
+    """Within ``colmap_log_to`` what writes to the process's stderr (COLMAP, through glog) lands in the log
+    folder, and satsfm's own log lines (a handler on the root logger writing to ``sys.stderr``, as the CLI
+    sets one up) still reach the terminal."""
+    with open(2, "w", closefd=False) as terminal:  # file descriptor 2 itself, as the interpreter's stderr
+        monkeypatch.setattr(sys, "stderr", terminal)
+        handler = logging.StreamHandler(sys.stderr)
+        logging.getLogger().addHandler(handler)
+        try:
+            with colmap.colmap_log_to(tmp_path / "logs"):
+                os.write(2, b"a line from COLMAP\n")
+                logging.getLogger("satsfm.sfm.pipeline").warning("a line from satsfm")
+        finally:
+            logging.getLogger().removeHandler(handler)
+    err = capfd.readouterr().err
+    assert "a line from satsfm" in err and "a line from COLMAP" not in err
+    assert (tmp_path / "logs" / "colmap-stderr.log").read_text() == "a line from COLMAP\n"
 
 
 def test_rerun_resumes_without_redoing_steps(campus_walk, walk_run):

@@ -30,8 +30,9 @@ def colmap_log_to(log_dir: Path) -> Iterator[None]:
 
     glog writes ``log_dir/colmap.log.<time>.<pid>``; pycolmap's bindings switch glog's
     ``alsologtostderr`` back on, so the process's stderr file descriptor also goes to
-    ``log_dir/colmap-stderr.log`` meanwhile, and ``sys.stderr`` (progress bars, Python warnings) is
-    pointed at the terminal's stderr for the block.
+    ``log_dir/colmap-stderr.log`` meanwhile, and ``sys.stderr`` (progress bars, Python warnings) and the
+    root logger's handlers that write to it (satsfm's own log lines) are pointed at the terminal's stderr
+    for the block.
     """
     log_dir.mkdir(parents=True, exist_ok=True)
     glog = pycolmap.logging
@@ -42,12 +43,18 @@ def colmap_log_to(log_dir: Path) -> Iterator[None]:
     sys.stderr.flush()
     terminal_fd = os.dup(2)
     python_stderr = sys.stderr
+    handlers = [h for h in logging.getLogger().handlers
+                if isinstance(h, logging.StreamHandler) and h.stream is python_stderr]  # fmt: skip
     with open(log_dir / "colmap-stderr.log", "ab") as capture:
         os.dup2(capture.fileno(), 2)
         sys.stderr = io.TextIOWrapper(os.fdopen(os.dup(terminal_fd), "wb"), write_through=True)
+        for handler in handlers:
+            handler.setStream(sys.stderr)
         try:
             yield
         finally:
+            for handler in handlers:
+                handler.setStream(python_stderr)
             sys.stderr.close()
             sys.stderr = python_stderr
             os.dup2(terminal_fd, 2)
