@@ -205,6 +205,36 @@ def test_a_second_pass_that_cuts_the_first_passes_pairs_keeps_its_models(campus_
     assert json.loads((tmp_path / "sfm" / "pruned_pairs.json").read_text())["models_from"] == str(out / "sfm")
 
 
+def test_a_second_pass_that_cuts_other_pairs_maps_once_with_the_first_passes_cameras(campus_walk, walk_run,
+                                                                                      tmp_path, caplog):  # fmt: skip
+    """A second pass whose priors cut pairs the first pass kept (the walk's last four views put 200 m east)
+    maps once, COLMAP's mapper loading the database once against the first pass's twice (a mapping, then
+    one with the self-calibrated cameras), and its models hold the cameras as the first pass calibrated
+    them, to the last bit."""
+    result, out = walk_run
+    record, _ = load_site_record(campus_walk)
+    shift_from = len(record["images"]) - 4
+    priors = {stem: PosePrior(im["center_grid_m"][0] + (200.0 if k >= shift_from else 0.0), im["center_grid_m"][1],
+                              im["heading_grid_deg"])
+              for k, (stem, im) in enumerate(sorted(record["images"].items(), key=lambda kv: kv[0][-4:]))}  # fmt: skip
+    with caplog.at_level(logging.INFO, logger="satsfm.sfm.pipeline"):
+        again = sfm.run(campus_walk, tmp_path, sfm.SfmConfig(num_neighbors=8), priors, pairs_from_priors=False,
+                        matches_from=out)  # fmt: skip
+    pruned = json.loads((tmp_path / "sfm" / "pruned_pairs.json").read_text())
+    assert pruned["pruned"] and "kept_unpruned_models" not in pruned and "models_from" not in pruned
+    assert "self-calibrated on" not in caplog.text
+    mappings = ["".join(p.read_text() for p in (d / "sfm" / "logs").glob("colmap.log.*")).count("] Loading database")
+                for d in (out, tmp_path)]  # fmt: skip
+    assert mappings == [2, 1]
+    assert again.summary["num_registered"] == result.summary["num_registered"]
+
+    def cameras(submodels):
+        return {im.name: im.camera for s in submodels for im in s.images}
+
+    first, second = cameras(result.submodels), cameras(again.submodels)
+    assert second and all(second[name] == first.get(name) for name in second)
+
+
 def test_pruned_models_that_register_fewer_images_give_way_to_the_unpruned(walk_run, tmp_path):
     result, out = walk_run
     sfm_dir = tmp_path / "sfm"

@@ -8,7 +8,7 @@ import io
 import logging
 import os
 import sys
-from collections.abc import Callable, Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -319,6 +319,30 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: in
             db.update_camera(camera)
             calibrated[camera.camera_id] = [float(v) for v in camera.params]
         return calibrated
+
+
+def adopt_cameras(database: Path, recs: Iterable[pycolmap.Reconstruction]) -> set[int]:
+    """Write into the database the cameras that ``recs`` register their images with (as another mapping
+    calibrated them), matched by image name and told they have a prior focal length; the database ids of
+    the cameras written."""
+    with pycolmap.Database.open(database) as db:
+        camera_id_of = {im.name: im.camera_id for im in db.read_all_images()}
+        cameras = {c.camera_id: c for c in db.read_all_cameras()}
+        adopted: set[int] = set()
+        for rec in recs:
+            for image_id in rec.reg_image_ids():
+                image = rec.image(image_id)
+                camera_id = camera_id_of.get(image.name)
+                if camera_id is None or camera_id in adopted:
+                    continue
+                camera, theirs = cameras[camera_id], rec.cameras[image.camera_id]
+                if (camera.model, camera.width, camera.height) != (theirs.model, theirs.width, theirs.height):
+                    continue
+                camera.params = theirs.params  # type: ignore[assignment]
+                camera.has_prior_focal_length = True
+                db.update_camera(camera)
+                adopted.add(camera_id)
+        return adopted
 
 
 def fixed_camera_ids(database: Path, fixed_names: Collection[str]) -> set[int]:

@@ -12,7 +12,8 @@ step and everything after it):
    copy of the database without the pruned pairs (``database.db`` keeps every match), cameras
    self-calibrated (those without a focal length prior from two starts, ``_map_from_starts``); what still
    relates the models it left apart goes to ``submodel_links.json``. A run that started from another's
-   matches (``matches_from``) and cut the same pairs as it copies its models instead of mapping again.
+   matches (``matches_from``) and cut the same pairs as it copies its models instead of mapping again;
+   one that cut other pairs maps once with the cameras as the other's models calibrated them.
 
 Outputs in ``OUT/sfm/``: ``database.db``, ``pairs.txt``, ``pruned_pairs.json``, ``submodel_links.json``,
 ``logs/colmap.log.*``, ``<id>/{cameras,images,points3D}.bin`` + ``submodel.json`` (ids by decreasing
@@ -243,13 +244,15 @@ def run(
                     log.info("sfm: the same %d pair(s) cut as in %s: its models kept, not mapped again",
                              counts["pruned_pairs"], source)  # fmt: skip
                 else:
-                    calibrate = conf.self_calibrate and any(not spec.fixed for spec, _ in groups)
                     # on a copy without the pruned pairs (and with the self-calibrated cameras): the matches
                     # stay whole for another pruning, and for a second pass that starts from them
                     mapping_db = sfm_dir / "mapping.db"
                     shutil.copyfile(database, mapping_db)
                     colmap.remove_pairs(mapping_db, [tuple(p["names"]) for p in pruned_record["pruned"]])
                     fixed = {name for spec, group in groups if spec.fixed for name in group}
+                    if source is not None and _same_cameras(source, steps):
+                        fixed |= _adopt_calibration(mapping_db, source)
+                    calibrate = conf.self_calibrate and any(n not in fixed for _, group in groups for n in group)
                     _map_from_starts(mapping_db, site, sfm_dir, conf, len(names), calibrate=calibrate,
                                      fixed_names=fixed)  # fmt: skip
                     mapping_db.unlink()
@@ -353,6 +356,25 @@ def _mapped_alike(source: Path, steps: _Steps, pruned_record: dict) -> bool:
         return sorted(tuple(p["names"]) for p in record["pruned"])
 
     return cut(theirs) == cut(pruned_record)
+
+
+def _same_cameras(source: Path, steps: _Steps) -> bool:
+    """True when ``source`` (an SfM folder) extracted its features and mapped with this run's settings and
+    inputs, so its cameras are this run's, calibrated as this run would."""
+    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    return all(done.get(step) == steps.keys[step] for step in ("features", "mapping"))
+
+
+def _adopt_calibration(database: Path, source: Path) -> set[str]:
+    """The cameras ``source``'s models were mapped with (self-calibrated there) written into ``database``,
+    to be kept as they are: a second pass maps once with them instead of calibrating again on a first
+    mapping. The names of the images whose camera was adopted."""
+    adopted = colmap.adopt_cameras(database, (pycolmap.Reconstruction(d) for d in _submodel_dirs(source)))
+    with pycolmap.Database.open(database) as db:
+        names = {im.name for im in db.read_all_images() if im.camera_id in adopted}
+    log.info("sfm: %d camera(s) of %d images as %s's models calibrated them, kept as they are", len(adopted),
+             len(names), source)  # fmt: skip
+    return names
 
 
 def _replace_models(source: Path, sfm_dir: Path) -> None:
