@@ -83,7 +83,8 @@ class SfmConfig:
     """Cameras not calibrated by the user: map once with their EXIF prior (or guess) fixed, refine their
     focal length and distortion, then the principal point of each seen by 3 or more views, on the largest
     model by bundle adjustment (``sfm.colmap.self_calibrate``), then map again with them; the second
-    mapping is kept only when it registers at least as many images as the first."""
+    mapping is kept only when it registers at least as many images as the first. A run from another's
+    matches (``matches_from``) maps once with the cameras as the other's models hold them."""
     self_calibrate_min_images: int = 1
     """A camera is refined only where the model holds this many of its images or more (one can do: the
     others' points pin its focal length down, and a diverged refinement is refused)."""
