@@ -321,10 +321,10 @@ def self_calibrate(database: Path, rec: pycolmap.Reconstruction, num_threads: in
         return calibrated
 
 
-def adopt_cameras(database: Path, recs: Iterable[pycolmap.Reconstruction]) -> set[int]:
+def adopt_cameras(database: Path, recs: Iterable[pycolmap.Reconstruction]) -> tuple[int, set[str]]:
     """Write into the database the cameras that ``recs`` register their images with (as another mapping
-    calibrated them), matched by image name and told they have a prior focal length; the database ids of
-    the cameras written."""
+    calibrated them), matched by image name and told they have a prior focal length; how many cameras were
+    written, and the names of the database's images that those cameras hold."""
     with pycolmap.Database.open(database) as db:
         camera_id_of = {im.name: im.camera_id for im in db.read_all_images()}
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
@@ -342,7 +342,7 @@ def adopt_cameras(database: Path, recs: Iterable[pycolmap.Reconstruction]) -> se
                 camera.has_prior_focal_length = True
                 db.update_camera(camera)
                 adopted.add(camera_id)
-        return adopted
+        return len(adopted), {name for name, camera_id in camera_id_of.items() if camera_id in adopted}
 
 
 def fixed_camera_ids(database: Path, fixed_names: Collection[str]) -> set[int]:

@@ -125,7 +125,7 @@ class _Steps:
     def __init__(self, out_dir: Path, conf: SfmConfig, input_keys: Mapping[str, str]):
         """``input_keys``: per step, a digest of what it reads besides the settings (cameras, priors)."""
         self.path = out_dir / "steps.json"
-        self.done = read_json_object(self.path) if self.path.exists() else {}
+        self.done = _finished_steps(out_dir)
         self.keys = {}
         for step in STEPS:
             settings = {k: getattr(conf, k) for k in STEP_SETTINGS[step]}
@@ -328,10 +328,15 @@ def _write_links(path: Path, database: Path, submodels: Sequence[Submodel], prun
     write_json(path, {"links": submodel_links(verified, [set(s.names) for s in submodels], cut)})
 
 
+def _finished_steps(sfm_dir: Path) -> dict:
+    """The steps an SfM folder finished, with the keys they ran with (``steps.json``; none without it)."""
+    return read_json_object(sfm_dir / "steps.json") if (sfm_dir / "steps.json").exists() else {}
+
+
 def _copy_matches(source: Path, sfm_dir: Path) -> None:
     """The database, pair list and finished-step record of ``source`` up to the matches, into ``sfm_dir``
     (nothing when its matches are unfinished)."""
-    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    done = _finished_steps(source)
     if "matches" not in done:
         return
     shutil.copyfile(source / "database.db", sfm_dir / "database.db")
@@ -343,7 +348,7 @@ def _mapped_alike(source: Path, steps: _Steps, pruned_record: dict) -> bool:
     """True when ``source`` (the SfM folder whose matches this run copied) mapped what this run is about to
     map: its steps ran with the same settings and inputs (the pruning's priors aside) and cut the same
     pairs, so its models are this run's (the mapper is deterministic up to the last bits of a pose)."""
-    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    done = _finished_steps(source)
     if any(done.get(step) != steps.keys[step] for step in STEPS if step != "prune"):
         return False
     if not (source / "pruned_pairs.json").exists():
@@ -361,7 +366,7 @@ def _mapped_alike(source: Path, steps: _Steps, pruned_record: dict) -> bool:
 def _same_cameras(source: Path, steps: _Steps) -> bool:
     """True when ``source`` (an SfM folder) extracted its features and mapped with this run's settings and
     inputs, so its cameras are this run's, calibrated as this run would."""
-    done = read_json_object(source / "steps.json") if (source / "steps.json").exists() else {}
+    done = _finished_steps(source)
     return all(done.get(step) == steps.keys[step] for step in ("features", "mapping"))
 
 
@@ -369,10 +374,8 @@ def _adopt_calibration(database: Path, source: Path) -> set[str]:
     """The cameras ``source``'s models were mapped with (self-calibrated there) written into ``database``,
     to be kept as they are: a second pass maps once with them instead of calibrating again on a first
     mapping. The names of the images whose camera was adopted."""
-    adopted = colmap.adopt_cameras(database, (pycolmap.Reconstruction(d) for d in _submodel_dirs(source)))
-    with pycolmap.Database.open(database) as db:
-        names = {im.name for im in db.read_all_images() if im.camera_id in adopted}
-    log.info("sfm: %d camera(s) of %d images as %s's models calibrated them, kept as they are", len(adopted),
+    adopted, names = colmap.adopt_cameras(database, (pycolmap.Reconstruction(d) for d in _submodel_dirs(source)))
+    log.info("sfm: %d camera(s) of %d images as %s's models calibrated them, kept as they are", adopted,
              len(names), source)  # fmt: skip
     return names
 
