@@ -31,6 +31,7 @@ import numpy as np
 import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
+from satsfm.alignment.heights import camera_heights_level
 from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.pick import pick_hypothesis
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
@@ -89,10 +90,12 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         q = np.array([im.xy for im in sub.images])
         yaw = np.array([im.yaw_deg for im in sub.images])
         # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
-        # not carried with the part that aligned.
+        # not carried with the part that aligned, and its cameras' heights say nothing of a part's scale.
+        trusted_up = has_trusted_up(sub)
+        heights = camera_heights_level(sub, recs[sub.id], conf.height) if trusted_up else None
         parts = align_with_splits(q, yaw, hypothesis_arrays(hyps, stems), conf, path=str(sub.id),
-                                  carry_outliers=has_trusted_up(sub),
-                                  covisibility=covisibility(recs[sub.id], sub.names))  # fmt: skip
+                                  carry_outliers=trusted_up, covisibility=covisibility(recs[sub.id], sub.names),
+                                  heights_level=heights)  # fmt: skip
         head = parts[0]
         consensus_records.append({"submodel": sub.id, "num_images": len(stems), "confidence": head.confidence,
                                   "reliable": head.reason == "ok", "reason": head.reason})  # fmt: skip

@@ -20,16 +20,18 @@ outliers (images among the rest, their points seen by it: SfM ties them to it, a
 agree on a look-alike), unless the submodel's levelled geometry is not to be carried
 (``carry_outliers`` off: its up is not trusted, a bent model), when they get none. A glued submodel
 halves the consensus support, so one that is weak overall but coherent on enough images
-(``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. Every
-split is recorded.
+(``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. A
+consensus whose scale puts the cameras implausibly high or low above the ground
+(``satsfm.alignment.heights``) is unreliable. Every split is recorded.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from satsfm.alignment.heights import HeightConfig, implausible_height
 from satsfm.alignment.pick import PickConfig
 from satsfm.alignment.refine import RefineConfig
 from satsfm.alignment.register import RegisterConfig
@@ -72,6 +74,8 @@ class AlignConfig:
     max_depth: int = 4
     """Splits nest at most this deep."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
+    height: HeightConfig = field(default_factory=HeightConfig)
+    """A part whose scale puts its cameras implausibly high or low above the ground is unreliable."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     """The merged model's bundle adjustment with the consensus positions as priors."""
     register: RegisterConfig = field(default_factory=RegisterConfig)
@@ -139,9 +143,12 @@ def _against_fix_and_top1(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
 
 def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig | None = None,
                       path: str = "0", depth: int = 0, carry_outliers: bool = True,
-                      covisibility: Covisibility | None = None) -> list[AlignedPart]:  # fmt: skip
+                      covisibility: Covisibility | None = None,
+                      heights_level: np.ndarray | None = None) -> list[AlignedPart]:  # fmt: skip
     """Align a levelled submodel, splitting off outliers recursively (see the module docstring); without
-    ``covisibility`` no part is a region of its own."""
+    ``covisibility`` no part is a region of its own; with ``heights_level`` (``(N,)``, each camera's height
+    above the ground in levelled units, ``satsfm.alignment.heights``) a part whose scale puts its cameras
+    implausibly high or low is unreliable."""
     conf = conf or AlignConfig()
     images = np.arange(len(q))
     result: ConsensusResult = consensus(q, yaw_deg, hyps, conf.consensus)
@@ -151,6 +158,9 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
         # the support): the consensus of that part alone decides, and the rest is split off below.
         inliers = np.nonzero(result.inliers)[0]
         result = consensus(q[inliers], yaw_deg[inliers], hyps.rows(inliers), conf.consensus)
+    if result.reliable and result.similarity is not None:
+        why = implausible_height(result.similarity, heights_level, conf.height)
+        result = replace(result, reliable=False, reason=f"unreliable: {why}") if why else result
     if not result.reliable:
         return [AlignedPart(path, images, result.similarity, result.confidence, result.reason,
                             np.ones(len(q), bool))]  # fmt: skip
@@ -172,7 +182,8 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     # what agrees with this similarity glued them here: the split-off part is judged on the rest
     rest = hyps.rows(split).without(within[split])
     for part in align_with_splits(q[split], yaw_deg[split], rest, conf, f"{path}.1", depth + 1, carry_outliers,
-                                  covisibility and covisibility.rows(split)):  # fmt: skip
+                                  covisibility and covisibility.rows(split),
+                                  None if heights_level is None else heights_level[split]):  # fmt: skip
         members = split[part.images]
         reason = part.reason
         if part.similarity is not None and reason == "ok" and not _same_scale(part.similarity, sim, conf):
