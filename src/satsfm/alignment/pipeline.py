@@ -1,48 +1,52 @@
 """``satsfm align OUT``: the SfM submodels (``OUT/sfm/``) and the cross-view hypotheses
 (``OUT/crossview/``) -> consensus, alignment with splits, geo-referenced poses for every image.
 
-Writes ``OUT/consensus/summary.json``, ``OUT/aligned/alignment.json`` (parts, similarities, splits),
-``OUT/aligned/model/`` (one COLMAP model in ENU) with ``OUT/aligned/origin.json`` (its geodetic origin),
-``OUT/submission/<site>/<stem>.json`` for every ground image, ``OUT/export/cameras.geojson`` and
-``points.ply``, and the
-baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust Sim3, no KDE, no splits)
-in ``OUT/baseline/submission/<site>/``.
+Writes ``OUT/consensus/summary.json``, ``OUT/aligned/alignment.json`` (parts, similarities, splits, the
+unreliable submodels' weighed placements), ``OUT/aligned/model/`` (one COLMAP model in ENU) with
+``OUT/aligned/origin.json`` (its geodetic origin), ``OUT/submission/<site>/<stem>.json`` for every ground
+image, ``OUT/export/cameras.geojson`` and ``points.ply``, and the baseline (the submodels aligned to the
+top-1 hypotheses by pycolmap's robust Sim3, no KDE, no splits) in ``OUT/baseline/submission/<site>/``.
 
-The placed parts merge into one model, bundle-adjusted with the hypotheses that agree as position
-priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part placed are then
-registered into it by their verified matches where they can (``satsfm.alignment.register``); with
-``pick`` on, each of the rest takes the hypothesis that its rank and the placed cameras back most
-(``satsfm.alignment.pick``).
+An unreliable submodel's placements are weighed against the reliable parts' cameras
+(``satsfm.alignment.decide``). The placed parts merge into one model, bundle-adjusted with the hypotheses
+that agree as position priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part
+placed are then registered into it by their verified matches where they can
+(``satsfm.alignment.register``); with ``pick`` on, each of the rest takes the hypothesis that its rank and
+the placed cameras back most (``satsfm.alignment.pick``).
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
-alignment though no hypothesis agrees), ``aligned-registered`` (registered into the merged model by
-absolute pose), ``crossview-fallback`` (not registered, its submodel is unreliable, or it is an outlier
-of a submodel whose up is not trusted: one of its cross-view hypotheses, the top-1 unless the status
-says which), each with a confidence in [0, 1]; ``alignment.json`` records each fallback's pick.
+alignment though no hypothesis agrees), ``aligned-decided`` (in an unreliable submodel, placed by the one
+of its placements the reliable parts do not contradict), ``aligned-registered`` (registered into the
+merged model by absolute pose), ``crossview-fallback`` (not registered, its submodel is unreliable, or it
+is an outlier of a submodel whose up is not trusted: one of its cross-view hypotheses, the top-1 unless
+the status says which), each with a confidence in [0, 1]; ``alignment.json`` records each fallback's pick.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
+from satsfm.alignment.decide import PlacedCamera, Weighing, weigh_placements
 from satsfm.alignment.heights import camera_heights_level
 from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.pick import pick_hypothesis
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
 from satsfm.alignment.refine import consensus_priors, poses_in_model, refine_with_priors
 from satsfm.alignment.register import Registration, register_images
-from satsfm.alignment.split import AlignConfig, Covisibility, align_with_splits
+from satsfm.alignment.split import AlignConfig, AlignedPart, Covisibility, align_with_splits
 from satsfm.alignment.writers import cameras_geojson, write_merged_model, write_submission
-from satsfm.crossview.hypotheses import read_hypotheses
+from satsfm.crossview.hypotheses import HypothesisSet, read_hypotheses
 from satsfm.errors import SatsfmError
+from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.jsonfile import write_json
-from satsfm.sfm.submodel import has_trusted_up, read_submodels
+from satsfm.sfm.colmap import read_verified_pairs
+from satsfm.sfm.submodel import Submodel, has_trusted_up, read_submodels
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +58,18 @@ def covisibility(rec: pycolmap.Reconstruction, names: list[str]) -> Covisibility
                               for name in names))  # fmt: skip
 
 
+def _part_record(submodel: int, stems: list[str], part: AlignedPart) -> dict:
+    """What ``alignment.json`` keeps of an aligned part."""
+    return {
+        "submodel": submodel, "part": part.path, "images": [stems[i] for i in part.images],
+        "reason": part.reason, "inherited": part.inherited, "confidence": part.confidence,
+        "num_outliers": int(part.outlier.sum()),
+        "similarity": None if part.similarity is None else {
+            "scale": part.similarity.scale, "yaw_deg": part.similarity.yaw_deg,
+            "translation_m": part.similarity.translation.tolist()},
+    }  # fmt: skip
+
+
 def registered_pose(stem: str, reg: Registration, poses: dict[str, ImagePose]) -> ImagePose:
     """The pose of an image registered into the merged model, its confidence that of the placed image it
     shares the most inliers with times its inliers' fraction of the correspondences."""
@@ -63,6 +79,42 @@ def registered_pose(stem: str, reg: Registration, poses: dict[str, ImagePose]) -
     status = (f"aligned-registered: absolute pose, {reg.num_inliers} of {reg.num_correspondences} 2D-3D matches "
               f"through {sum(n > 0 for n in reg.matched.values())} placed image(s)")  # fmt: skip
     return ImagePose(stem, east, north, up, reg.cam_from_enu, float(confidence), status, None, None)
+
+
+@dataclass(frozen=True)
+class _Weak:
+    """An unreliable submodel left to ``weigh_placements``."""
+
+    sub: Submodel
+    stems: list[str]
+    q: np.ndarray
+    yaw_deg: np.ndarray
+    heights_level: np.ndarray | None
+
+
+def _decided(weak: list[_Weak], poses: dict[str, ImagePose], hyps: HypothesisSet, database: Path,
+             conf: AlignConfig) -> tuple[list[tuple[Submodel, AlignedPart]], list[dict]]:  # fmt: skip
+    """The unreliable submodels that a placement of theirs, weighed against the reliably placed cameras,
+    decides (``satsfm.alignment.decide``), each with the part of its images that agree with it; and the
+    record of every weighing."""
+    placed = [PlacedCamera(p.stem, p.east_m, p.north_m, heading_pitch_roll_from_cam_from_enu(p.cam_from_enu)[0])
+              for p in poses.values() if p.status == "aligned"]  # fmt: skip
+    if not weak or not placed or not conf.decide.enabled:
+        return [], []
+    verified = {frozenset(Path(n).stem for n in pair.names)
+                for pair in read_verified_pairs(database, conf.register.min_pair_inliers)}  # fmt: skip
+    decided, records = [], []
+    for w in weak:
+        weighing = Weighing(conf.outlier_threshold_m, conf.consensus, conf.height, w.heights_level)
+        weighed = weigh_placements(w.q, w.yaw_deg, hypothesis_arrays(hyps, w.stems), w.stems, placed, verified,
+                                   conf.decide, weighing)  # fmt: skip
+        records.append({"submodel": w.sub.id} | weighed.record())
+        if weighed.decided is not None:
+            chosen = weighed.placements[weighed.decided]
+            images = np.flatnonzero(chosen.agreeing)
+            decided.append((w.sub, AlignedPart(str(w.sub.id), images, chosen.similarity, chosen.confidence,
+                                               f"decided: {weighed.reason}", np.zeros(len(images), bool))))  # fmt: skip
+    return decided, records
 
 
 def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, ImagePose]:
@@ -85,6 +137,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     fallback_reasons: dict[str, str] = {}
     consensus_records: list[dict] = []
     part_records: list[dict] = []
+    weak: list[_Weak] = []
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
         q = np.array([im.xy for im in sub.images])
@@ -99,21 +152,24 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         head = parts[0]
         consensus_records.append({"submodel": sub.id, "num_images": len(stems), "confidence": head.confidence,
                                   "reliable": head.reason == "ok", "reason": head.reason})  # fmt: skip
-        for part in parts:
-            part_records.append({
-                "submodel": sub.id, "part": part.path, "images": [stems[i] for i in part.images],
-                "reason": part.reason, "inherited": part.inherited, "confidence": part.confidence,
-                "num_outliers": int(part.outlier.sum()),
-                "similarity": None if part.similarity is None else {
-                    "scale": part.similarity.scale, "yaw_deg": part.similarity.yaw_deg,
-                    "translation_m": part.similarity.translation.tolist()},
-            })  # fmt: skip
+        part_records += [_part_record(sub.id, stems, part) for part in parts]
         reliable = [p for p in parts if p.similarity is not None and (p.reason == "ok" or p.inherited)]
+        if not reliable:
+            weak.append(_Weak(sub, stems, q, yaw, heights))
         untrusted.update(stems[i] for p in parts[1:] if p.similarity is None for i in p.images)
         sub_poses, sub_placed = poses_of_submodel(sub, recs[sub.id], reliable)
         placed += sub_placed
         for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
+    decided, decisions = _decided(weak, poses, hyps, out_dir / "sfm" / "database.db", conf)
+    for sub, part in decided:
+        stems = [Path(n).stem for n in sub.names]
+        part_records.append(_part_record(sub.id, stems, part))
+        sub_poses, sub_placed = poses_of_submodel(sub, recs[sub.id], [part])
+        placed += sub_placed
+        status = f"aligned-decided: {part.reason.removeprefix('decided: ')}"
+        for pose in sub_poses:
+            poses.setdefault(pose.stem, replace(pose, status=status))
     for stem in sorted(hyps.images):
         if stem not in poses:
             if stem in untrusted:
@@ -154,7 +210,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     write_json(out_dir / "aligned" / "alignment.json", {"simulation": hyps.simulation, "config": settings,
                                                         "parts": part_records, "splits": splits,
                                                         "refinement": refinement,
-                                                        "registration": registration,
+                                                        "decisions": decisions, "registration": registration,
                                                         "fallbacks": fallback_picks})  # fmt: skip
     write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", cameras_geojson(poses, hyps))

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from satsfm.alignment.decide import DecideConfig
 from satsfm.alignment.heights import HeightConfig, implausible_height
 from satsfm.alignment.pick import PickConfig
 from satsfm.alignment.refine import RefineConfig
@@ -76,6 +77,8 @@ class AlignConfig:
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
     height: HeightConfig = field(default_factory=HeightConfig)
     """A part whose scale puts its cameras implausibly high or low above the ground is unreliable."""
+    decide: DecideConfig = field(default_factory=DecideConfig)
+    """An unreliable submodel's placements weighed against the reliable parts."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     """The merged model's bundle adjustment with the consensus positions as priors."""
     register: RegisterConfig = field(default_factory=RegisterConfig)
