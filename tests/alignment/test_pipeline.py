@@ -216,3 +216,28 @@ def test_without_the_report_extra_the_report_keeps_its_map_and_says_what_it_left
         figures.pyplot.cache_clear()
     assert 'id="report-data"' in page and 'alt="consensus per submodel"' not in page
     assert "Figures left out" in page and "install 'satsfm[report]'" in caplog.text
+
+
+def test_the_report_lists_every_part_with_its_reason_and_every_image_with_its_status(campus_walk, aligned_run):
+    """The report's tables: one row per part of ``alignment.json`` with its reason, one per image with its
+    full status and confidence as the alignment gave them."""
+    import html
+    import re
+
+    from satsfm.evaluation.report import write_report
+
+    out, poses = aligned_run
+    page = write_report(out, campus_walk).read_text()
+    parts = json.loads((out / "aligned" / "alignment.json").read_text())["parts"]
+
+    def rows(table_id):
+        table = re.search(rf'<table id="{table_id}">(.*?)</table>', page, re.S).group(1)
+        body = re.findall(r"<tr>(.*?)</tr>", table)[1:]  # the first is the header
+        return [[html.unescape(c) for c in re.findall(r"<td>(.*?)</td>", row)] for row in body]
+
+    assert [(r[1], r[3]) for r in rows("parts")] == [(p["part"], p["reason"]) for p in parts]
+    images = rows("images")
+    assert sorted(r[0] for r in images) == sorted(poses) and len(images) == 14
+    for stem, status, confidence, *_ in images:
+        assert status == poses[stem].status
+        assert float(confidence) == pytest.approx(poses[stem].confidence, abs=0.005)

@@ -9,7 +9,10 @@
 - The paper's tables and the error CDF, from ``eval/summaries.json`` (when the run was evaluated).
 - The consensus per submodel as pictures: where each part put its images and where their top-1
   hypotheses are, with each part's confidence and whether it was split off.
-- Every image's status, the run's timings and its resolved settings.
+- Every part of every submodel with why it was or was not trusted (``aligned/alignment.json``), the
+  unreliable submodels' weighed placements, and every image in a table: its full status (which evidence
+  placed it), confidence, part and error (when known).
+- The run's timings and its resolved settings.
 """
 
 from __future__ import annotations
@@ -141,10 +144,38 @@ def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
             "raster": name}  # fmt: skip
 
 
-def _table(header: list[str], rows: list[list[Any]]) -> str:
+def _table(header: list[str], rows: list[list[Any]], table_id: str = "") -> str:
     head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(c))}</td>" for c in row) + "</tr>" for row in rows)
-    return f"<table><tr>{head}</tr>{body}</table>"
+    attribute = f' id="{table_id}"' if table_id else ""
+    return f"<table{attribute}><tr>{head}</tr>{body}</table>"
+
+
+def _parts_section(alignment: dict) -> str:
+    """Every part of every submodel with its reason, and the unreliable submodels' weighed placements."""
+    rows = [[p["submodel"], p["part"], len(p["images"]), p["reason"], p["confidence"],
+             None if p["similarity"] is None else round(p["similarity"]["scale"], 3)]
+            for p in alignment.get("parts", [])]  # fmt: skip
+    out = "<h2>Parts</h2>" + _table(["submodel", "part", "images", "reason", "confidence", "scale"], rows, "parts")
+    decisions = alignment.get("decisions", [])
+    if decisions:
+        items = "".join(f"<li>submodel {d['submodel']}: {len(d['placements'])} placement(s) weighed; "
+                        f"{html.escape(d['reason'])}</li>" for d in decisions)  # fmt: skip
+        out += f"<p>Unreliable submodels weighed against the reliable parts' cameras:</p><ul>{items}</ul>"
+    return out
+
+
+def _images_section(cameras: list[dict]) -> str:
+    """Counts by status and every image's status, confidence, part and error (when known)."""
+    kinds: dict[str, int] = {}
+    for camera in cameras:
+        kind = camera["status"].split(":")[0]
+        kinds[kind] = kinds.get(kind, 0) + 1
+    counts = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(kinds.items()))
+    ordered = sorted(cameras, key=lambda c: (c["status"].split(":")[0], c["stem"]))
+    rows = [[c["stem"], c["status"], c["confidence"], c["part"], c.get("error_m")] for c in ordered]
+    table = _table(["image", "status", "confidence", "part", "error m"], rows, "images")
+    return f"<h2>Images</h2><p>{counts}</p>{table}"
 
 
 def _cell(value: Any) -> str:
@@ -299,12 +330,9 @@ def write_report(out_dir: str | Path, site_dir: str | Path) -> Path:
     else:
         body = "<p>No SfM submodel: every image is placed by its own cross-view hypotheses.</p>"
     sections.append("<h2>Consensus per submodel</h2>" + body)
-    statuses: dict[str, int] = {}
-    for camera in data["cameras"]:
-        key = camera["status"].split(":")[0]
-        statuses[key] = statuses.get(key, 0) + 1
-    sections.append("<h2>Images</h2><p>" + ", ".join(f"{n} {html.escape(s)}" for s, n in sorted(statuses.items()))
-                    + "</p>")  # fmt: skip
+    if alignment.exists():
+        sections.append(_parts_section(read_json_object(alignment)))
+    sections.append(_images_section(data["cameras"]))
     if (out_dir / "summary.json").exists():
         text = json.dumps(read_json_object(out_dir / "summary.json"), indent=2)
         sections.append(f"<h2>summary.json</h2><pre>{html.escape(text)}</pre>")
