@@ -21,9 +21,9 @@ def test_demo_writes_a_self_contained_report(tmp_path, capsys):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["eval"]["images"]["submitted"] == 10  # every image, localized or flagged
     assert set(summary["timings_s"]) == {"first_sfm_s", "first_crossview_s", "sfm_s", "crossview_s", "first_align_s",
-                                         "align_s"}  # fmt: skip
+                                         "align_s", "heights_s"}  # fmt: skip
     passes = json.loads((tmp_path / "run" / "passes.json").read_text())
-    assert passes["kept"] in ("first", "second")
+    assert passes["kept"] in ("first", "second") and passes["heights"]["images"] >= 0
     assert (tmp_path / "run" / "second").exists() == (passes["kept"] == "first")
     # a second demo reuses the site and every finished stage, and the choice of pass
     assert main(["demo", "--out", str(tmp_path), "--images", "10", "--half-extent", "60"]) == 0

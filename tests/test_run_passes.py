@@ -54,3 +54,31 @@ def test_a_second_pass_less_backed_than_the_first_is_set_aside(campus_walk, tmp_
     run_module.run(campus_walk, out, RunConfig(crossview=conf.crossview, align=AlignConfig(min_outliers_to_split=4)))
     assert len(calls) == 4 and json.loads((out / "passes.json").read_text())["kept"] == "first"
     assert stages() == before_stages and stamps() == before_stamps and len(before_stamps) >= 4
+
+
+def test_the_cameras_measured_heights_are_matched_again_and_the_better_backed_kept(one_camera_walk, tmp_path):
+    """The one-camera walk (held at 1.6 m): its reliable part's cameras measure 1.6 m within 0.1 m; the
+    kept pass's cross-view stage runs again at those heights (its statuses say so), and of it and the stage
+    before, the one whose placements are backed more is in ``OUT/`` (ties: the measured), the other in
+    ``OUT/unmeasured/`` or ``OUT/measured/``; a rerun redoes neither."""
+    out = tmp_path / "run"
+    run_module.run(one_camera_walk, out, RunConfig())
+    passes = json.loads((out / "passes.json").read_text())
+    heights = passes["heights"]
+    before = passes["support"][passes["kept"]]
+    print(f"support {before:.2f} without the heights, {heights['support']:.2f} with; kept: {heights['kept']}")
+    measured, unmeasured = (out, out / "unmeasured") if heights["kept"] else (out / "measured", out)
+    alignment = json.loads((unmeasured / "aligned" / "alignment.json").read_text())
+    assert heights["images"] == len(alignment["camera_heights_m"]) >= 10
+    assert all(abs(h - 1.6) < 0.1 for h in alignment["camera_heights_m"].values())
+    assert heights["kept"] == (heights["support"] >= before)
+    statuses = {stem: image["status"] for stem, image in
+                json.loads((measured / "crossview" / "hypotheses.json").read_text())["images"].items()}  # fmt: skip
+    for stem, height_m in alignment["camera_heights_m"].items():
+        assert f"{height_m:.2f} m above the ground, as its aligned SfM model measured it" in statuses[stem]
+    assert "as its aligned SfM model measured it" not in json.dumps(
+        json.loads((unmeasured / "crossview" / "hypotheses.json").read_text()))  # fmt: skip
+    stamp = (out / "crossview" / "hypotheses.json").stat().st_mtime_ns
+    run_module.run(one_camera_walk, out, RunConfig())
+    assert json.loads((out / "passes.json").read_text()) == passes
+    assert (out / "crossview" / "hypotheses.json").stat().st_mtime_ns == stamp

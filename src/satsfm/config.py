@@ -25,6 +25,10 @@ class RunConfig:
     """SfM and cross-view twice: the first pass's top-1s prune SfM's doppelganger edges (module docstring)."""
     priors_for_sfm: bool = False
     """Cross-view first, without SfM gravity, its top-1s SfM's priors for spatial pairs and pruning."""
+    measured_heights: bool = True
+    """After the two passes, the kept one's cross-view stage again with each reliably placed camera's height
+    as its aligned model measures it, aligned again, and kept where its placements are backed at least as
+    well (``satsfm.run``); with a backend that takes the height (``crossview.backends.takes_camera_height``)."""
     calibration: str | None = None
     """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
     from EXIF and SfM's self-calibration."""

@@ -8,7 +8,13 @@ runs again on those submodels into ``OUT/crossview/`` (copied from the first whe
 its inputs). Both passes are aligned (consensus and alignment) and
 the one whose placements more cross-view evidence backs (``alignment_support``) is kept: when it is the
 first, its outputs are copied into ``OUT/`` and the second pass's move to ``OUT/second/``; the choice is
-written to ``OUT/passes.json``. A single pass, or a rerun that finds the choice made, aligns ``OUT/``;
+written to ``OUT/passes.json``. With ``measured_heights``, the kept pass's cross-view stage then runs
+again with each camera its alignment placed reliably at the height above the ground its SfM model and
+that alignment's scale measure (``satsfm.alignment.heights.measured_heights_m``; the matcher's
+ground-plane view otherwise takes every camera at one prior height, and a camera held lower than that
+lands behind where it stood), and is aligned again; that is kept when its placements are backed at
+least as well (``alignment_support``), the other in ``OUT/unmeasured/`` (or ``OUT/measured/``).
+A single pass, or a rerun that finds the choice made, aligns ``OUT/``;
 a rerun with other settings first moves ``OUT/second/`` back, so that both passes resume stage by stage.
 Then, when the site has reference metadata, the evaluation (``satsfm.evaluation.summaries``: the
 paper's variants, tables and plots). With ``resolve_doppelgangers`` off (or SfM's ``doppelganger``
@@ -32,6 +38,7 @@ import numpy as np
 from satsfm.alignment.pipeline import run as align_run
 from satsfm.alignment.poses import ImagePose
 from satsfm.config import DemoConfig, RunConfig
+from satsfm.crossview.backends import takes_camera_height
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
@@ -42,6 +49,7 @@ from satsfm.io.site import load_site
 from satsfm.settings import to_toml
 from satsfm.sfm import run as sfm_run
 from satsfm.sfm.pairs import PosePrior
+from satsfm.sfm.submodel import read_submodels
 from satsfm.timing import timed
 
 log = logging.getLogger(__name__)
@@ -68,6 +76,8 @@ def priors_from_hypotheses(hyps: HypothesisSet, reach_m: float, sigma_reach: flo
 
 PASS_OUTPUTS = ("sfm", "crossview", "consensus", "aligned", "submission", "export", "baseline")
 """What one pass of ``run`` writes into its folder, up to the alignment."""
+HEIGHT_OUTPUTS = PASS_OUTPUTS[1:]
+"""What the measured heights change of a pass (its SfM models stay)."""
 
 
 def alignment_support(poses: dict[str, ImagePose]) -> float:
@@ -87,6 +97,32 @@ def _keep_first_pass(out_dir: Path, first: Path) -> None:
             shutil.move(out_dir / name, second / name)
     for name in PASS_OUTPUTS:
         shutil.copytree(first / name, out_dir / name)
+
+
+def _with_measured_heights(site_root: Path, out_dir: Path, conf: RunConfig, executor: Executor | None,
+                           support: float) -> dict:  # fmt: skip
+    """The cross-view stage of ``OUT/`` again with the heights its alignment measured, aligned again, and
+    kept when its ``alignment_support`` is at least ``support`` (``OUT/``'s before); the outputs not kept go
+    to ``OUT/unmeasured/`` or ``OUT/measured/``. Returns what ``passes.json`` records of it."""
+    heights = read_json_object(out_dir / "aligned" / "alignment.json").get("camera_heights_m", {})
+    if not heights:
+        return {"images": 0, "kept": False}
+    unmeasured = out_dir / "unmeasured"
+    for name in HEIGHT_OUTPUTS:
+        shutil.copytree(out_dir / name, unmeasured / name)
+    crossview_run(site_root, out_dir, conf.crossview, submodels=read_submodels(out_dir), calibration=conf.calibration,
+                  executor=executor, heights_m=heights)  # fmt: skip
+    measured = alignment_support(align_run(out_dir, conf.align))
+    kept = measured >= support
+    if not kept:
+        (out_dir / "measured").mkdir()
+        for name in HEIGHT_OUTPUTS:
+            shutil.move(out_dir / name, out_dir / "measured" / name)
+            shutil.move(unmeasured / name, out_dir / name)
+        shutil.rmtree(unmeasured)
+    log.info("run: %s the cross-view stage with %d measured camera heights (support %.1f, without them %.1f)",
+             "kept" if kept else "dropped", len(heights), measured, support)  # fmt: skip
+    return {"images": len(heights), "kept": kept, "support": measured}
 
 
 def _restore_second_pass(out_dir: Path) -> None:
@@ -158,6 +194,11 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                 log.info("run: kept the %s pass (support %.1f, the %s's %.1f)", kept, support[kept], other,
                          support[other])  # fmt: skip
                 passes = {"kept": kept, "support": support, "key": key}
+                for name in ("unmeasured", "measured"):  # an earlier choice's
+                    shutil.rmtree(out_dir / name, ignore_errors=True)
+                if conf.measured_heights and takes_camera_height(conf.crossview):
+                    with timed(timings, "heights"):
+                        passes["heights"] = _with_measured_heights(site.root, out_dir, conf, executor, support[kept])
                 write_json(passes_path, passes)
                 aligned = True
     if not aligned:

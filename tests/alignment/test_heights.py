@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pycolmap
 
-from satsfm.alignment.heights import HeightConfig, camera_heights_level
+from satsfm.alignment.heights import HeightConfig, camera_heights_level, measured_heights_m
 from satsfm.alignment.split import align_with_splits
 from satsfm.consensus.kde import Hypotheses
 from satsfm.geo.angles import wrap_deg
@@ -65,3 +65,24 @@ def test_sfm_heights_at_the_true_scale_stand_near_the_devices(campus_walk, walk_
     assert np.isfinite(heights).sum() >= len(heights) - 2
     assert abs(height_m - device_m) <= 0.6
     assert conf.min_m < height_m < conf.max_m
+
+
+def test_measured_heights_stand_over_the_low_edge_of_the_points_around_them():
+    """A street 200 m long at 2 m per model unit, its facades' points from the ground (levelled z -0.8) to
+    6 m up, 0.3% of them strays 3 m under it; cameras held 1.35-1.85 m up measure within 5 cm of it. A camera
+    with no points within 30 m, and one whose points start 1.5 m up (no ground triangulated there: it would
+    read 0.1 m, under the hand-held band), keep the matcher's prior (NaN)."""
+    rng = np.random.default_rng(8)
+    scale, ground = 2.0, -0.8
+    x = rng.uniform(0, 100, 6000)
+    side = np.where(rng.uniform(size=6000) < 0.5, -4.0, 4.0)
+    z = ground + rng.uniform(0, 3.0, 6000)
+    z[x > 80] += 0.75  # the street's last 40 m: nothing triangulated below 1.5 m
+    z[rng.uniform(size=6000) < 0.003] = ground - 1.5
+    points = np.column_stack([x, side, z])
+    held_m = np.array([1.35, 1.6, 1.85, 1.6, 1.6])
+    xy = np.array([[10.0, 0.0], [40.0, 0.0], [60.0, 1.0], [300.0, 0.0], [95.0, 0.0]])
+    heights = measured_heights_m(xy, ground + held_m / scale, points, scale, HeightConfig())
+    print(f"measured {np.round(heights, 3)} m against {held_m} m")
+    assert np.all(np.abs(heights[:3] - held_m[:3]) < 0.05)
+    assert np.isnan(heights[3:]).all()

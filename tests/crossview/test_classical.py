@@ -125,6 +125,34 @@ def test_the_highpass_channel_tells_a_repeated_layout_apart(repeated_plane, tmp_
     assert confidence[2.5] >= 1.8 * confidence[0.0]
 
 
+def test_a_camera_held_low_is_placed_where_it_stood_at_its_measured_height(plane, tmp_path):
+    """A view taken 1.25 m above the ground: at the 1.6 m prior its ground-plane view is stretched and the
+    top-1 lands behind the camera along its view; given the height (``Query.camera_height_m``, as an
+    aligned SfM model measures it) it lands on it, and the status says where the height came from."""
+    area = plane[-1]
+    heading_deg = 40.0
+    root, texture, px_from_xy, _ = plane
+    rgb = _ground_image(texture, px_from_xy, (3.0, -2.0), heading_deg, -8.0, 0.0, 1.25, K, (640, 480))
+    path = tmp_path / "low.png"
+    cv2.imwrite(str(path), cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    raster = area.rasters[0]
+    lat, lon = raster.lat_lon_from_pixel(raster.width / 2 + 3.0 / 0.5, raster.height / 2 + 2.0 / 0.5)
+    east, north, _ = area.frame.enu_from_lla(lat, lon, 0.0)
+    true_heading = heading_deg + meridian_convergence_deg(raster.crs, float(lat), float(lon))
+    view = np.array([np.sin(np.radians(true_heading)), np.cos(np.radians(true_heading))])
+    backend = make_backend(CrossviewConfig(top_k=1, classical=ClassicalConfig(pitch_candidates_deg=(-8.0,))))
+    camera = WrivaIntrinsics(457.0, 457.0, 319.5, 239.5, 640, 480)
+    along_m, error_m = {}, {}
+    for height_m in (None, 1.25):
+        result = backend.localize(Query("low", path, camera, camera_height_m=height_m), area)
+        top = result.hypotheses[0]
+        offset = np.array([top.east_m - east, top.north_m - north])
+        along_m[height_m], error_m[height_m] = float(offset @ view), float(np.hypot(*offset))
+        assert ("1.25 m above the ground, as its aligned SfM model measured it" in result.status) == (height_m == 1.25)
+    print(f"along the view: prior {along_m[None]:+.2f} m, measured height {along_m[1.25]:+.2f} m")
+    assert along_m[None] < -0.5 and error_m[1.25] < 0.3
+
+
 def test_unreadable_image_gets_a_flagged_fallback(plane, tmp_path):
     *_, area = plane
     bad = tmp_path / "bad.jpg"

@@ -8,7 +8,12 @@ a wrong place can agree on a wrong scale too, and a scale that puts the cameras 
 ``max_m`` is not the scene's: the part is unreliable. Where the submodel's up is not trusted the heights
 mean nothing and nothing is checked.
 
-Measurements: docs/experiments.md (2026-12-24, ninth).
+The matcher's ground-plane views need the height in metres, and closer (``measured_heights_m``): once a
+part is aligned, each camera's height over the ground under it, the low edge of the 3-D points around it
+(the ground, and the feet of what stands on it: the quantiles of the points' heights rise about linearly
+from it), at the part's scale.
+
+Measurements: docs/experiments.md (2026-12-24, ninth and tenth).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from satsfm.sfm.submodel import Submodel
 
 @dataclass(frozen=True)
 class HeightConfig:
-    """The camera-height check of a part's scale (module docstring)."""
+    """The camera-height check of a part's scale and the cameras' measured heights (module docstring)."""
 
     enabled: bool = True
     min_m: float = 0.3
@@ -36,6 +41,17 @@ class HeightConfig:
     min_points: int = 20
     """A camera observing fewer points (of ``min_track_length``) has no height."""
     min_track_length: int = 3
+    ground_radius_m: float = 30.0
+    """A camera's measured height (``measured_heights_m``) is over the points within this of it, m ..."""
+    ground_percentile: float = 1.0
+    """... their ground the low edge of their heights, extrapolated from this percentile and twice it ..."""
+    min_ground_points: int = 200
+    """... when there are at least this many ..."""
+    measured_min_m: float = 1.0
+    """... and it stands this high or more ..."""
+    measured_max_m: float = 2.2
+    """... and this high or less, m: where photos are held by hand (a height outside is taken for a
+    ground the points do not reach, and the matcher keeps its prior)."""
 
 
 def camera_heights_level(sub: Submodel, rec: pycolmap.Reconstruction, conf: HeightConfig) -> np.ndarray:
@@ -62,3 +78,30 @@ def implausible_height(sim: Similarity, heights_level: np.ndarray | None, conf: 
     if conf.min_m <= height_m <= conf.max_m:
         return None
     return f"cameras {height_m:.2f} m above the ground at scale {sim.scale:.3g}"
+
+
+def points_level(sub: Submodel, rec: pycolmap.Reconstruction, conf: HeightConfig) -> np.ndarray:
+    """``(M, 3)`` the levelled positions (model units) of ``rec``'s points seen by ``min_track_length``
+    images or more."""
+    xyz = np.array([p.xyz for p in rec.points3D.values() if p.track.length() >= conf.min_track_length])
+    return xyz.reshape(-1, 3) @ np.asarray(sub.level_from_model).T
+
+
+def measured_heights_m(xy_level: np.ndarray, z_level: np.ndarray, points: np.ndarray, scale: float,
+                       conf: HeightConfig) -> np.ndarray:  # fmt: skip
+    """``(N,)`` each camera's height above the ground, m, where a similarity of ``scale`` (m per model unit)
+    places it: cameras at levelled ``xy_level`` ``(N, 2)`` and ``z_level`` ``(N,)``, over the ground around
+    each, the low edge of the heights of the ``points`` ``(M, 3)`` (``points_level``) within
+    ``ground_radius_m`` horizontally, ``2 P(q) - P(2q)`` of their percentiles at ``q = ground_percentile``;
+    NaN with fewer than ``min_ground_points`` there, or outside ``measured_min_m``..``measured_max_m``
+    (where no point near the ground was triangulated, the low edge is not the ground)."""
+    heights = np.full(len(z_level), np.nan)
+    for i, (xy, z) in enumerate(zip(np.asarray(xy_level, float), np.asarray(z_level, float), strict=True)):
+        near = scale * np.hypot(*(points[:, :2] - xy).T) <= conf.ground_radius_m
+        if near.sum() < conf.min_ground_points:
+            continue
+        low, higher = np.percentile(points[near, 2], [conf.ground_percentile, 2 * conf.ground_percentile])
+        height_m = scale * (z - (2 * low - higher))
+        if conf.measured_min_m <= height_m <= conf.measured_max_m:
+            heights[i] = height_m
+    return heights

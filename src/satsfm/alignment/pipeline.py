@@ -2,10 +2,12 @@
 (``OUT/crossview/``) -> consensus, alignment with splits, geo-referenced poses for every image.
 
 Writes ``OUT/consensus/summary.json``, ``OUT/aligned/alignment.json`` (parts, similarities, splits, the
-unreliable submodels' weighed placements), ``OUT/aligned/model/`` (one COLMAP model in ENU) with
-``OUT/aligned/origin.json`` (its geodetic origin), ``OUT/submission/<site>/<stem>.json`` for every ground
-image, ``OUT/export/cameras.geojson`` and ``points.ply``, and the baseline (the submodels aligned to the
-top-1 hypotheses by pycolmap's robust Sim3, no KDE, no splits) in ``OUT/baseline/submission/<site>/``.
+unreliable submodels' weighed placements, each reliably placed camera's height above the ground
+(``satsfm.alignment.heights.measured_heights_m``) where its submodel's up is trusted),
+``OUT/aligned/model/`` (one COLMAP model in ENU) with ``OUT/aligned/origin.json`` (its geodetic origin),
+``OUT/submission/<site>/<stem>.json`` for every ground image, ``OUT/export/cameras.geojson`` and
+``points.ply``, and the baseline (the submodels aligned to the top-1 hypotheses by pycolmap's robust
+Sim3, no KDE, no splits) in ``OUT/baseline/submission/<site>/``.
 
 An unreliable submodel's placements are weighed against the reliable parts' cameras
 (``satsfm.alignment.decide``). The placed parts merge into one model, bundle-adjusted with the hypotheses
@@ -33,7 +35,7 @@ import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
 from satsfm.alignment.decide import PlacedCamera, Weighing, weigh_placements
-from satsfm.alignment.heights import camera_heights_level
+from satsfm.alignment.heights import camera_heights_level, measured_heights_m, points_level
 from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.pick import pick_hypothesis
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
@@ -138,6 +140,7 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     consensus_records: list[dict] = []
     part_records: list[dict] = []
     weak: list[_Weak] = []
+    heights_m: dict[str, float] = {}  # each placed camera's height above the ground, for the cross-view stage
     for sub in submodels:
         stems = [Path(n).stem for n in sub.names]
         q = np.array([im.xy for im in sub.images])
@@ -161,6 +164,12 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         placed += sub_placed
         for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
+        points = points_level(sub, recs[sub.id], conf.height) if trusted_up and reliable else np.zeros((0, 3))
+        for part in reliable if trusted_up else []:
+            assert part.similarity is not None
+            measured = measured_heights_m(q, np.array([im.z for im in sub.images]), points, part.similarity.scale,
+                                          conf.height)  # fmt: skip
+            heights_m |= {stems[i]: round(float(measured[i]), 3) for i in part.images if np.isfinite(measured[i])}
     decided, decisions = _decided(weak, poses, hyps, out_dir / "sfm" / "database.db", conf)
     for sub, part in decided:
         stems = [Path(n).stem for n in sub.names]
@@ -207,11 +216,10 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         "registered": {stem: reg.record() for stem, reg in sorted(registrations.items())},
     }
     fallback_picks = {"config": asdict(conf.pick), "images": dict(sorted(picks.items()))}
-    write_json(out_dir / "aligned" / "alignment.json", {"simulation": hyps.simulation, "config": settings,
-                                                        "parts": part_records, "splits": splits,
-                                                        "refinement": refinement,
-                                                        "decisions": decisions, "registration": registration,
-                                                        "fallbacks": fallback_picks})  # fmt: skip
+    write_json(out_dir / "aligned" / "alignment.json", {
+        "simulation": hyps.simulation, "config": settings, "parts": part_records, "splits": splits,
+        "refinement": refinement, "decisions": decisions, "registration": registration, "fallbacks": fallback_picks,
+        "camera_heights_m": dict(sorted(heights_m.items()))})  # fmt: skip
     write_submission(out_dir / "submission" / site, poses, hyps)
     write_json(out_dir / "export" / "cameras.geojson", cameras_geojson(poses, hyps))
     merged_images = write_merged_model(out_dir, merged, hyps)

@@ -46,6 +46,10 @@ class Query:
     ground_rows_px: np.ndarray | None = None
     """Per image column, the row below which SfM says the image sees ground (NaN: no evidence), when an
     SfM submodel holds the image (``satsfm.sfm.ground``)."""
+    camera_height_m: float | None = None
+    """Its height above the ground, m, where an aligned SfM model measured it
+    (``satsfm.alignment.heights.measured_heights_m``); None: the backend's prior. The classical matcher's
+    ground-plane view takes it; the learned backend keeps the height its models were trained at."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,12 @@ def backend_settings(conf: CrossviewConfig) -> dict:
     if conf.with_gps:
         settings["gps"] = asdict(conf.gps)
     return {"simulation": name == "simulated", **settings}
+
+
+def takes_camera_height(conf: CrossviewConfig) -> bool:
+    """Whether the backend ``conf`` names warps its views at a query's measured height
+    (``Query.camera_height_m``): the classical matcher, alone or in the ensemble."""
+    return conf.validated().satellite_backend in ("classical", "ensemble")
 
 
 def make_backend(conf: CrossviewConfig) -> Backend | None:

@@ -25,7 +25,7 @@ import logging
 import shutil
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -76,8 +76,10 @@ def _check_rasters(area: SearchArea) -> None:
             raise SatsfmError(f"raster {raster.path} holds no valid pixel (all nodata)")
 
 
-def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: str | Path | None = None) -> list[Query]:
-    """The backend's query of every image: its camera (module docstring), SfM's gravity and ground rows."""
+def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: str | Path | None = None,
+                  heights_m: Mapping[str, float] | None = None) -> list[Query]:  # fmt: skip
+    """The backend's query of every image: its camera (module docstring), SfM's gravity and ground rows, and
+    its height above the ground where ``heights_m`` (by stem, m) measured it."""
     cameras, _ = read_image_cameras(site, calibration)
     sfm_cameras = intrinsics_of_submodels(submodels)
     gravity = {stem: (round(float(p), 4), round(float(r), 4))
@@ -95,7 +97,8 @@ def image_queries(site: Site, submodels: Sequence[Submodel] = (), calibration: s
             k, source = camera.intrinsics, camera.source
         else:
             k, source = None, NO_PRIOR  # unreadable: the backend says so
-        queries.append(Query(path.stem, path, k, source, gravity.get(path.stem), ground_rows.get(path.stem)))
+        queries.append(Query(path.stem, path, k, source, gravity.get(path.stem), ground_rows.get(path.stem),
+                             (heights_m or {}).get(path.stem)))  # fmt: skip
     return queries
 
 
@@ -120,11 +123,13 @@ def _without_rejected_gravity(queries: Sequence[Query], images: dict[str, ImageH
 
 
 def _queries_digest(queries: Sequence[Query]) -> str:
-    """What the hypotheses depend on of the queries: cameras, gravity, ground rows."""
+    """What the hypotheses depend on of the queries: cameras, gravity, ground rows, measured heights."""
     digest = hashlib.sha1()
     for q in queries:
         k = None if q.intrinsics is None else asdict(q.intrinsics)
         digest.update(json.dumps([q.stem, q.intrinsics_source, k, q.gravity_pitch_roll_deg]).encode())
+        if q.camera_height_m is not None:
+            digest.update(json.dumps(q.camera_height_m).encode())
         if q.ground_rows_px is not None:
             digest.update(q.ground_rows_px.tobytes())
     return digest.hexdigest()
@@ -138,16 +143,18 @@ def run(
     reuse_from: str | Path | None = None,
     calibration: str | Path | None = None,
     executor: Executor | None = None,
+    heights_m: Mapping[str, float] | None = None,
 ) -> HypothesisSet:
     """``submodels``: the site's SfM submodels, when built (see the module docstring). ``reuse_from``:
     another run folder of the site whose hypotheses are copied when they ran with the same settings.
     ``calibration``: the user's calibration file (``satsfm.camera.calibration``). ``executor``: where the
-    images run (``satsfm.executor``; this process by default)."""
+    images run (``satsfm.executor``; this process by default). ``heights_m``: images' measured heights
+    above the ground by stem, m (``Query.camera_height_m``); the others take the backend's prior."""
     conf = (conf or CrossviewConfig()).validated()
     site = load_site(site_dir, require_rasters=conf.satellite_backend is not None)
     cv_dir = Path(out_dir) / "crossview"
     hyp_path = cv_dir / "hypotheses.json"
-    queries = image_queries(site, submodels, calibration)
+    queries = image_queries(site, submodels, calibration, heights_m)
     backend = make_backend(conf)
     # every setting the backend runs with, its defaults too (hypotheses of another version are not reused),
     # as JSON reads it back (tuples as lists)

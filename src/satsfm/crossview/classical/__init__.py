@@ -3,7 +3,8 @@
 Per image (crossview_methods.md sections 2d and 6.3; what was tried and measured: docs/experiments.md):
 
 1. BEV: the image, undistorted, is warped onto the ground plane (inverse perspective mapping) with its
-   camera, the camera height prior ``camera_height_m`` and the pitch and roll of SfM's gravity when
+   camera, its height above the ground as its aligned SfM model measured it (``Query.camera_height_m``)
+   or else the prior ``camera_height_m``, and the pitch and roll of SfM's gravity when
    known, else of the vertical vanishing point (``satsfm.crossview.vanishing``), else each of
    ``pitch_candidates_deg``; an image with no camera is tried with each of ``fov_search_hfov_deg``. It is
    masked to the cells inside the image, within ``near_m`` .. ``far_m`` and on pixels that look like

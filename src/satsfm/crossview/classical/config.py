@@ -15,8 +15,9 @@ class ClassicalConfig:
     """How the classical matcher warps, masks, sweeps and refines. Lengths in metres, angles in degrees."""
 
     camera_height_m: float = 1.6
-    """The height the cameras are taken to be held at above the ground: a stated prior (handheld photos
-    are about 1.3-1.9 m up), not an estimate."""
+    """The height the cameras are taken to be held at above the ground where nothing measured it
+    (``Query.camera_height_m``): a stated prior (handheld photos are about 1.3-1.9 m up), not an
+    estimate."""
     near_m: float = 3.0
     """The BEV starts this far ahead of the camera ..."""
     far_m: float = 40.0

@@ -122,6 +122,9 @@ def prepare(query: Query, conf: ClassicalConfig, seed: int) -> Prepared | None:
     if ground_rows is not None and len(ground_rows) != width:
         ground_rows = None
         notes.append("SfM ground rows of another image width: ignored")
+    height_m = conf.camera_height_m if query.camera_height_m is None else query.camera_height_m
+    if query.camera_height_m is not None:
+        notes.append(f"{height_m:.2f} m above the ground, as its aligned SfM model measured it")
     feature = feature_image(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), conf.feature)
     candidates = []
     for K, label in cameras:
@@ -140,7 +143,7 @@ def prepare(query: Query, conf: ClassicalConfig, seed: int) -> Prepared | None:
             pitches, roll = list(conf.pitch_candidates_deg), 0.0
             why = "no SfM gravity, no vertical vanishing point" if conf.vanishing_point else "no SfM gravity"
             how = f"pitch searched ({why})"
-        view = View(image, feature, K, roll, conf.camera_height_m, ground_rows, conf.highpass_sigma_m)
+        view = View(image, feature, K, roll, height_m, ground_rows, conf.highpass_sigma_m)
         candidates.append(Candidate(view, pitches, gravity_index, "; ".join(filter(None, (label, how)))))
     return Prepared(query.stem, candidates, notes)
 
