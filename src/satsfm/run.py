@@ -76,7 +76,7 @@ def priors_from_hypotheses(hyps: HypothesisSet, reach_m: float, sigma_reach: flo
 
 PASS_OUTPUTS = ("sfm", "crossview", "consensus", "aligned", "submission", "export", "baseline")
 """What one pass of ``run`` writes into its folder, up to the alignment."""
-HEIGHT_OUTPUTS = PASS_OUTPUTS[1:]
+HEIGHT_OUTPUTS = tuple(name for name in PASS_OUTPUTS if name != "sfm")
 """What the measured heights change of a pass (its SfM models stay)."""
 
 
