@@ -220,7 +220,7 @@ def test_without_the_report_extra_the_report_keeps_its_map_and_says_what_it_left
 
 def test_the_report_lists_every_part_with_its_reason_and_every_image_with_its_status(campus_walk, aligned_run):
     """The report's tables: one row per part of ``alignment.json`` with its reason, one per image with its
-    full status and confidence as the alignment gave them."""
+    full status and confidence as the alignment gave them and how the cross-view stage matched it."""
     import html
     import re
 
@@ -238,6 +238,8 @@ def test_the_report_lists_every_part_with_its_reason_and_every_image_with_its_st
     assert [(r[1], r[3]) for r in rows("parts")] == [(p["part"], p["reason"]) for p in parts]
     images = rows("images")
     assert sorted(r[0] for r in images) == sorted(poses) and len(images) == 14
-    for stem, status, confidence, *_ in images:
+    matched = json.loads((out / "crossview" / "hypotheses.json").read_text())["images"]
+    for stem, status, confidence, *_, how in images:
         assert status == poses[stem].status
         assert float(confidence) == pytest.approx(poses[stem].confidence, abs=0.005)
+        assert how == matched[stem]["status"]

@@ -11,7 +11,7 @@
   hypotheses are, with each part's confidence and whether it was split off.
 - Every part of every submodel with why it was or was not trusted (``aligned/alignment.json``), the
   unreliable submodels' weighed placements, and every image in a table: its full status (which evidence
-  placed it), confidence, part and error (when known).
+  placed it), confidence, part, error (when known) and how the cross-view stage matched it.
 - The run's timings and its resolved settings.
 """
 
@@ -130,6 +130,7 @@ def _map_data(out_dir: Path, site_dir: Path) -> dict[str, Any]:
             east, north, _ = frame.enu_from_lla(ref.lat_deg, ref.lon_deg, 0.0)
             camera["error_m"] = round(float(np.hypot(prop["east_m"] - east, prop["north_m"] - north)), 2)
         if hyps is not None and stem in hyps.images:
+            camera["matched"] = hyps.images[stem].status
             for h in hyps.images[stem].hypotheses:
                 entry = {"east_m": round(h.east_m, 2), "north_m": round(h.north_m, 2),
                          "heading_deg": None if h.heading_deg is None else round(h.heading_deg, 1),
@@ -166,15 +167,16 @@ def _parts_section(alignment: dict) -> str:
 
 
 def _images_section(cameras: list[dict]) -> str:
-    """Counts by status and every image's status, confidence, part and error (when known)."""
+    """Counts by status and every image's status, confidence, part, error (when known) and how the cross-view
+    stage matched it (its camera, gravity and height: the hypotheses' status)."""
     kinds: dict[str, int] = {}
     for camera in cameras:
         kind = camera["status"].split(":")[0]
         kinds[kind] = kinds.get(kind, 0) + 1
     counts = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(kinds.items()))
     ordered = sorted(cameras, key=lambda c: (c["status"].split(":")[0], c["stem"]))
-    rows = [[c["stem"], c["status"], c["confidence"], c["part"], c.get("error_m")] for c in ordered]
-    table = _table(["image", "status", "confidence", "part", "error m"], rows, "images")
+    rows = [[c["stem"], c["status"], c["confidence"], c["part"], c.get("error_m"), c.get("matched")] for c in ordered]
+    table = _table(["image", "status", "confidence", "part", "error m", "cross-view stage"], rows, "images")
     return f"<h2>Images</h2><p>{counts}</p>{table}"
 
 
