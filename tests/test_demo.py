@@ -63,11 +63,12 @@ def _explore_in_headless_chromium(page_path, n_images):
 @pytest.mark.slow
 def test_the_default_demo_runs_end_to_end_and_the_consensus_sharpens_what_it_places(tmp_path, capsys):
     """The README's demo as shipped (campus, 40 images on half the loop, the default three devices, the
-    classical backend, seed 0). Measured: the matcher's top-1 within 5 m for 60% of the views (median
-    1.51 m); the consensus places the views it aligns within a metre (+Robust 0.70 m, +Fail.Det. 0.73 m /
-    0.75 deg on 30 views, scale 1.018), and 80% of all within 5 m; but the walk's first eight views, which
-    face the look-alike building close by, are matched on its twin, and the second pass cuts them off into
-    a model of their own that aligns there: P90 183 m (the top-1 baseline's 175 m). Not a figure to quote
+    classical backend, seed 0). Measured at 2de6588: the matcher's top-1 within 5 m for 60% of the views
+    (median 1.56 m); the consensus places the views it aligns within a metre (+Robust 0.73 m, +Fail.Det.
+    0.76 m / 0.76 deg on 30 views, scale 1.019), and 80% of all within 5 m (the cameras' measured heights,
+    40 of them, were dropped: less backed); but the walk's first eight views, which face the look-alike
+    building close by, are matched on its twin, and the second pass cuts them off into a model of their own
+    that aligns there: P90 174 m (the top-1 baseline's 175 m). Not a figure to quote
     (seed 0 is a tuning seed): the held-out suite's are."""
     assert main(["demo", "--out", str(tmp_path)]) == 0
     ev = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]

@@ -41,8 +41,10 @@ def test_the_campus_is_localized_after_the_doppelganger_pass(tmp_path, collectio
     knobs = FIRST_COLLECTION if collection == "first" else {}
     site_dir = synthesize_site(SynthConfig(scenario="campus", **knobs), tmp_path / "site")
     run(site_dir, tmp_path / "run")
-    kept = json.loads((tmp_path / "run" / "passes.json").read_text())["kept"]
-    second_pass = tmp_path / "run" / "second" if kept == "first" else tmp_path / "run"
+    passes = json.loads((tmp_path / "run" / "passes.json").read_text())
+    # the second pass's own hypotheses: set aside, or before its cameras' measured heights when those were kept
+    second_pass = tmp_path / "run" / ("second" if passes["kept"] == "first" else
+                                      "unmeasured" if passes["heights"]["kept"] else "")  # fmt: skip
     for label, folder in (("first pass", tmp_path / "run" / "first"), ("second pass", second_pass)):
         e = _errors(folder, site_dir)
         print(f"{collection} collection, {label}: top-1 within 5 m {np.mean(e[:, 0] <= 5):.2f}, best of 5 "
