@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pycolmap
 
-from satsfm.alignment.heights import HeightConfig, camera_heights_level, measured_heights_m
+from satsfm.alignment.heights import HeightConfig, camera_heights_level, levelled_points, measured_heights_m
 from satsfm.alignment.split import align_with_splits
 from satsfm.consensus.kde import Hypotheses
 from satsfm.geo.angles import wrap_deg
@@ -56,7 +56,8 @@ def test_sfm_heights_at_the_true_scale_stand_near_the_devices(campus_walk, walk_
     true_en = np.array([frame.enu_from_lla(refs[s].lat_deg, refs[s].lon_deg)[:2] for s in stems])
     scale = fit_similarity(np.array([im.xy for im in sub.images]), true_en).scale
     conf = HeightConfig()
-    heights = camera_heights_level(sub, pycolmap.Reconstruction(sub.path), conf)
+    rec = pycolmap.Reconstruction(sub.path)
+    heights = camera_heights_level(sub, rec, levelled_points(sub, rec, conf), conf)
     ground_alt_m = json.loads((campus_walk / "site.json").read_text())["ground_alt_m"]
     device_m = float(np.median([refs[s].alt_m - ground_alt_m for s in stems]))
     height_m = scale * float(np.nanmedian(heights))

@@ -54,16 +54,33 @@ class HeightConfig:
     ground the points do not reach, and the matcher keeps its prior)."""
 
 
-def camera_heights_level(sub: Submodel, rec: pycolmap.Reconstruction, conf: HeightConfig) -> np.ndarray:
-    """``(N,)`` per image of ``sub`` its height above the ground in levelled model units, NaN where it
-    observes fewer than ``min_points`` points."""
-    up_level = sub.level_from_model[2]
+@dataclass(frozen=True)
+class LevelledPoints:
+    """A submodel's 3-D points seen by ``min_track_length`` images or more (``levelled_points``)."""
+
+    ids: np.ndarray
+    """(M,) their point3D ids in the reconstruction, ascending."""
+    xyz: np.ndarray
+    """(M, 3) their levelled positions, model units."""
+
+
+def levelled_points(sub: Submodel, rec: pycolmap.Reconstruction, conf: HeightConfig) -> LevelledPoints:
+    """``rec``'s points seen by ``min_track_length`` images or more, levelled by ``sub``."""
+    ids = np.array(sorted(i for i, p in rec.points3D.items() if p.track.length() >= conf.min_track_length), int)
+    xyz = np.array([rec.points3D[int(i)].xyz for i in ids]).reshape(-1, 3)
+    return LevelledPoints(ids, xyz @ np.asarray(sub.level_from_model).T)
+
+
+def camera_heights_level(sub: Submodel, rec: pycolmap.Reconstruction, points: LevelledPoints,
+                         conf: HeightConfig) -> np.ndarray:  # fmt: skip
+    """``(N,)`` per image of ``sub`` its height above the ground in levelled model units, over the
+    ``percentile`` of the ``points`` it observes; NaN where it observes fewer than ``min_points``."""
     by_name = {image.name: image for image in rec.images.values()}
     heights = np.full(len(sub.images), np.nan)
     for i, levelled in enumerate(sub.images):
-        image = by_name[levelled.name]
-        points = (rec.points3D[p.point3D_id] for p in image.points2D if p.has_point3D())
-        z = np.array([point.xyz @ up_level for point in points if point.track.length() >= conf.min_track_length])
+        seen = np.array([p.point3D_id for p in by_name[levelled.name].points2D if p.has_point3D()], int)
+        at = np.clip(np.searchsorted(points.ids, seen), 0, max(len(points.ids) - 1, 0))
+        z = points.xyz[at[points.ids[at] == seen], 2] if len(points.ids) else np.zeros(0)
         if len(z) >= conf.min_points:
             heights[i] = levelled.z - float(np.percentile(z, conf.percentile))
     return heights
@@ -80,18 +97,11 @@ def implausible_height(sim: Similarity, heights_level: np.ndarray | None, conf: 
     return f"cameras {height_m:.2f} m above the ground at scale {sim.scale:.3g}"
 
 
-def points_level(sub: Submodel, rec: pycolmap.Reconstruction, conf: HeightConfig) -> np.ndarray:
-    """``(M, 3)`` the levelled positions (model units) of ``rec``'s points seen by ``min_track_length``
-    images or more."""
-    xyz = np.array([p.xyz for p in rec.points3D.values() if p.track.length() >= conf.min_track_length])
-    return xyz.reshape(-1, 3) @ np.asarray(sub.level_from_model).T
-
-
 def measured_heights_m(xy_level: np.ndarray, z_level: np.ndarray, points: np.ndarray, scale: float,
                        conf: HeightConfig) -> np.ndarray:  # fmt: skip
     """``(N,)`` each camera's height above the ground, m, where a similarity of ``scale`` (m per model unit)
     places it: cameras at levelled ``xy_level`` ``(N, 2)`` and ``z_level`` ``(N,)``, over the ground around
-    each, the low edge of the heights of the ``points`` ``(M, 3)`` (``points_level``) within
+    each, the low edge of the heights of the ``points`` ``(M, 3)`` (``LevelledPoints.xyz``) within
     ``ground_radius_m`` horizontally, ``2 P(q) - P(2q)`` of their percentiles at ``q = ground_percentile``;
     NaN with fewer than ``min_ground_points`` there, or outside ``measured_min_m``..``measured_max_m``
     (where no point near the ground was triangulated, the low edge is not the ground)."""

@@ -35,7 +35,7 @@ import pycolmap
 
 from satsfm.alignment.baseline import baseline_poses
 from satsfm.alignment.decide import PlacedCamera, Weighing, weigh_placements
-from satsfm.alignment.heights import camera_heights_level, measured_heights_m, points_level
+from satsfm.alignment.heights import camera_heights_level, levelled_points, measured_heights_m
 from satsfm.alignment.merge import PlacedPart, merge_parts
 from satsfm.alignment.pick import pick_hypothesis
 from satsfm.alignment.poses import ImagePose, fallback_pose, hypothesis_arrays, poses_of_submodel
@@ -148,7 +148,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         # An untrusted up (a bent model: look-alikes glued) levels the geometry wrong, so its outliers are
         # not carried with the part that aligned, and its cameras' heights say nothing of a part's scale.
         trusted_up = has_trusted_up(sub)
-        heights = camera_heights_level(sub, recs[sub.id], conf.height) if trusted_up else None
+        points = levelled_points(sub, recs[sub.id], conf.height) if trusted_up else None
+        heights = camera_heights_level(sub, recs[sub.id], points, conf.height) if points is not None else None
         parts = align_with_splits(q, yaw, hypothesis_arrays(hyps, stems), conf, path=str(sub.id),
                                   carry_outliers=trusted_up, covisibility=covisibility(recs[sub.id], sub.names),
                                   heights_level=heights)  # fmt: skip
@@ -164,12 +165,13 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
         placed += sub_placed
         for pose in sub_poses:
             poses.setdefault(pose.stem, pose)
-        points = points_level(sub, recs[sub.id], conf.height) if trusted_up and reliable else np.zeros((0, 3))
-        for part in reliable if trusted_up else []:
-            assert part.similarity is not None
-            measured = measured_heights_m(q, np.array([im.z for im in sub.images]), points, part.similarity.scale,
+        z_level = np.array([im.z for im in sub.images])
+        for part in reliable if points is not None else []:
+            assert part.similarity is not None and points is not None
+            measured = measured_heights_m(q[part.images], z_level[part.images], points.xyz, part.similarity.scale,
                                           conf.height)  # fmt: skip
-            heights_m |= {stems[i]: round(float(measured[i]), 3) for i in part.images if np.isfinite(measured[i])}
+            heights_m |= {stems[i]: round(float(h), 3) for i, h in zip(part.images, measured, strict=True)
+                          if np.isfinite(h)}  # fmt: skip
     decided, decisions = _decided(weak, poses, hyps, out_dir / "sfm" / "database.db", conf)
     for sub, part in decided:
         stems = [Path(n).stem for n in sub.names]
