@@ -22,6 +22,7 @@ import html
 import io
 import json
 import re
+from collections import Counter
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -169,10 +170,7 @@ def _parts_section(alignment: dict) -> str:
 def _images_section(cameras: list[dict]) -> str:
     """Counts by status and every image's status, confidence, part, error (when known) and how the cross-view
     stage matched it (its camera, gravity and height: the hypotheses' status)."""
-    kinds: dict[str, int] = {}
-    for camera in cameras:
-        kind = camera["status"].split(":")[0]
-        kinds[kind] = kinds.get(kind, 0) + 1
+    kinds = Counter(camera["status"].split(":")[0] for camera in cameras)
     counts = ", ".join(f"{n} {html.escape(k)}" for k, n in sorted(kinds.items()))
     ordered = sorted(cameras, key=lambda c: (c["status"].split(":")[0], c["stem"]))
     rows = [[c["stem"], c["status"], c["confidence"], c["part"], c.get("error_m"), c.get("matched")] for c in ordered]
