@@ -1,6 +1,7 @@
-"""Cross-view throughput on Ray: one site's images (the classical matcher, with the site's SfM gravity and
-ground) in this process, then as Ray tasks on a local cluster of 1 and of 2 CPUs; images per second and
-the speed-up of 2 workers over 1, and whether every run wrote the same hypotheses.
+"""Cross-view throughput: one site's images (the classical matcher, with the site's SfM gravity and ground)
+in this process, in 2 worker processes of this machine (``satsfm run``'s default here), then as Ray tasks
+on a local cluster of 1 and of 2 CPUs; images per second, the speed-up of 2 Ray workers over 1 and of the
+2 processes over this one, and whether every run wrote the same hypotheses.
 
 Run by hand (not a test), on a machine otherwise idle:
 
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from satsfm import sfm
 from satsfm.crossview.pipeline import run as crossview_run
-from satsfm.executor import LocalExecutor
+from satsfm.executor import LocalExecutor, PoolExecutor
 from satsfm.scaleout import RayExecutor
 from satsfm.sfm.submodel import read_submodels
 from satsfm.synthetic.config import SynthConfig
@@ -40,11 +41,12 @@ def main() -> None:
         sfm.run(site, work / "sfm-run")
         submodels = read_submodels(work / "sfm-run")
         rows = []
-        for label, workers in (("this process", None), ("Ray, 1 worker", 1), ("Ray, 2 workers", 2)):
+        for label, workers in (("this process", None), ("2 processes", 0), ("Ray, 1 worker", 1), ("Ray, 2 workers", 2)):
             out = work / f"run-{workers}"
             t0 = time.perf_counter()
-            if workers is None:
-                crossview_run(site, out, submodels=submodels, executor=LocalExecutor())
+            if not workers:
+                executor = LocalExecutor() if workers is None else PoolExecutor(2)
+                crossview_run(site, out, submodels=submodels, executor=executor)
             else:
                 with RayExecutor(workers=workers) as executor:
                     t0 = time.perf_counter()  # the cluster's start is not the images'
@@ -52,7 +54,7 @@ def main() -> None:
             seconds = time.perf_counter() - t0
             rows.append((label, workers, seconds, (out / "crossview" / "hypotheses.json").read_bytes()))
             print(f"{label}: {seconds:.1f} s, {args.images / seconds:.2f} images/s", flush=True)
-    one, two = rows[1][2], rows[2][2]
+    here, pool, one, two = (row[2] for row in rows)
     same = len({r[3] for r in rows}) == 1
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = [
@@ -64,8 +66,8 @@ def main() -> None:
         "|---|---|---|",
         *(f"| {label} | {s:.1f} | {args.images / s:.2f} |" for label, _, s, _ in rows),
         "",
-        f"Speed-up of 2 Ray workers over 1: {one / two:.2f}x (target >= 1.7x). Hypotheses identical across the "
-        f"three runs: {'yes' if same else 'NO'}.",
+        f"Speed-up of 2 Ray workers over 1: {one / two:.2f}x (target >= 1.7x); of 2 processes over this one: "
+        f"{here / pool:.2f}x. Hypotheses identical across the four runs: {'yes' if same else 'NO'}.",
     ]
     text = "\n".join(lines) + "\n"
     print(text)

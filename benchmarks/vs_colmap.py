@@ -6,7 +6,8 @@ exhaustive matching, incremental mapping, ``--threads`` threads throughout. It h
 largest model is fitted to the truth by a similarity, for reference only (the best any alignment of it
 could do). ``satsfm run`` works on the site's blind copy (images and rasters, no ``reference/``) with its
 defaults and ``--threads`` for SfM's extraction and matching, and is scored against the truth afterwards;
-its peak memory is that of its own process.
+its peak memory is that of its own process (not of the worker processes its cross-view stage's
+images run in).
 
 Run by hand (not a test), on a machine otherwise idle:
 

@@ -88,10 +88,12 @@ def test_a_ray_batch_with_a_worker_killed_gives_the_same_submissions(sites, loca
     assert board["sites"]["no-raster"]["error"] == local_batch[0]["sites"]["no-raster"]["error"]
 
 
-def test_the_classical_images_on_ray_give_the_local_hypotheses(campus_walk, walk_run, tmp_path):
-    """The classical matcher's images as Ray tasks (both rounds: the views that teach the ground map, then
-    those that waited for it, the satellite spectra and the map sent once): the same hypotheses."""
+def test_the_classical_images_on_ray_and_in_two_processes_give_the_local_hypotheses(campus_walk, walk_run, tmp_path):
+    """The classical matcher's images as Ray tasks and in two worker processes of this machine (both
+    rounds: the views that teach the ground map, then those that waited for it, the satellite spectra and
+    the map sent once): the same hypotheses."""
     from satsfm.crossview.pipeline import run as crossview_run
+    from satsfm.executor import PoolExecutor
     from satsfm.scaleout import RayExecutor
     from satsfm.sfm.submodel import read_submodels
 
@@ -101,10 +103,12 @@ def test_the_classical_images_on_ray_give_the_local_hypotheses(campus_walk, walk
     with RayExecutor(workers=2) as executor:
         hyps = crossview_run(campus_walk, tmp_path / "ray", submodels=submodels, executor=executor)
     assert any("ground map of" in h.status for h in hyps.images.values())  # the second round ran
-    for name in ("hypotheses.json", "config.json"):
-        assert (tmp_path / "ray" / "crossview" / name).read_bytes() == (
-            tmp_path / "local" / "crossview" / name
-        ).read_bytes()
+    crossview_run(campus_walk, tmp_path / "pool", submodels=submodels, executor=PoolExecutor(2))
+    for where in ("ray", "pool"):
+        for name in ("hypotheses.json", "config.json"):
+            assert (tmp_path / where / "crossview" / name).read_bytes() == (
+                tmp_path / "local" / "crossview" / name
+            ).read_bytes()
 
 
 def test_batch_bad_input_gives_one_line_errors(tmp_path, capsys):

@@ -32,6 +32,9 @@ class RunConfig:
     calibration: str | None = None
     """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
     from EXIF and SfM's self-calibration."""
+    workers: int = 0
+    """Processes of this machine the cross-view stage's images run in (``satsfm.executor.PoolExecutor``): 0
+    one per CPU this process may use, 1 this process alone. The hypotheses are the same for any number."""
 
 
 @dataclass(frozen=True)

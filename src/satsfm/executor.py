@@ -1,12 +1,19 @@
-"""Where independent work runs: in this process one item after another (``LocalExecutor``), or as Ray
-tasks (``satsfm.scaleout.RayExecutor``). Both give the same results; only their order of completion
-differs, so callers key what they keep by the item's index.
+"""Where independent work runs: in this process one item after another (``LocalExecutor``), in processes
+of this machine (``PoolExecutor``), or as Ray tasks (``satsfm.scaleout.RayExecutor``). All give the same
+results; only their order of completion differs, so callers key what they keep by the item's index.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import pickle
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol, TypeVar
+
+from satsfm.errors import SatsfmError
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -31,3 +38,67 @@ class LocalExecutor:
             items: Sequence[Item]) -> Iterator[tuple[int, Result]]:  # fmt: skip
         for index, item in enumerate(items):
             yield index, fn(shared, item)
+
+
+THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""The thread pools a ``PoolExecutor`` worker holds to one thread (with OpenCV's), so that its processes
+share the CPUs instead of each starting a thread per core."""
+
+_shared_in_worker: list[Any] = []
+"""In a ``PoolExecutor`` worker: the shared input of the map it serves."""
+
+
+def _start_worker(shared_pickled: bytes) -> None:
+    """A worker's start: its libraries held to one thread before the shared input (and with it numpy and
+    OpenCV) is unpickled."""
+    os.environ.update({name: "1" for name in THREAD_LIMITS})
+    import cv2
+
+    cv2.setNumThreads(1)
+    _shared_in_worker.append(pickle.loads(shared_pickled))
+
+
+def _pool_task(fn: Callable[[Any, Item], Result], item: Item) -> Result:
+    return fn(_shared_in_worker[0], item)
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+class PoolExecutor:
+    """Items in ``workers`` processes of this machine, started for each map (``forkserver``: the workers
+    inherit no threads of this one), each sent the map's shared input once; one item, or one worker, runs
+    in this process."""
+
+    name = "pool"
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise SatsfmError(f"workers must be at least 1, got {workers}")
+        self.workers = workers
+
+    def map(self, fn: Callable[[Any, Item], Result], shared: Any,
+            items: Sequence[Item]) -> Iterator[tuple[int, Result]]:  # fmt: skip
+        workers = min(self.workers, len(items))
+        if workers <= 1:
+            yield from LocalExecutor().map(fn, shared, items)
+            return
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload([fn.__module__])  # imported once, by the server its workers fork from
+        try:
+            with ProcessPoolExecutor(workers, context, _start_worker, (pickle.dumps(shared),)) as pool:
+                try:
+                    pending = {pool.submit(_pool_task, fn, item): i for i, item in enumerate(items)}
+                    while pending:
+                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                        for future in done:
+                            yield pending.pop(future), future.result()
+                finally:  # an item failed or the caller stopped: the items not started are not run
+                    pool.shutdown(cancel_futures=True)
+        except (BrokenProcessPool, BrokenPipeError, EOFError):
+            raise SatsfmError(
+                f"a worker process of {fn.__name__} died: out of memory, or started from a script without "
+                "`if __name__ == '__main__':` (Python's multiprocessing needs it); run again to resume, or with "
+                "one worker") from None  # fmt: skip

@@ -43,7 +43,7 @@ from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
-from satsfm.executor import Executor
+from satsfm.executor import Executor, PoolExecutor, usable_cpus
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.settings import to_toml
@@ -141,9 +141,11 @@ def _restore_second_pass(out_dir: Path) -> None:
 def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None,
         executor: Executor | None = None) -> dict:  # fmt: skip
     """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
-    where the cross-view stage's images run (``satsfm.executor``; this process by default)."""
+    where the cross-view stage's images run (``satsfm.executor``; by default ``conf.workers`` processes of
+    this machine)."""
     conf = conf or RunConfig()
     site = load_site(site_dir, require_rasters=conf.crossview.validated().satellite_backend is not None)
+    executor = executor or PoolExecutor(conf.workers or usable_cpus())
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     settings = to_toml(conf)

@@ -1,0 +1,47 @@
+"""``satsfm.executor``: the same results in this process and in worker processes, and a worker's failure as
+one line."""
+
+import os
+
+import pytest
+
+from satsfm.errors import SatsfmError
+from satsfm.executor import LocalExecutor, PoolExecutor
+
+
+def _scaled_with_pid(factor: float, item: float) -> tuple[float, int]:
+    return factor * item, os.getpid()
+
+
+def _refused_or_dead(limit: float, item: float) -> float:
+    if item == limit:
+        raise SatsfmError(f"item {item} refused")
+    if item > limit:
+        os._exit(1)  # the worker dies, as the kernel's OOM killer would end it
+    return item
+
+
+def test_two_worker_processes_give_the_local_results_by_index():
+    items = [float(i) for i in range(12)]
+    local = dict(LocalExecutor().map(_scaled_with_pid, 3.0, items))
+    pooled = dict(PoolExecutor(2).map(_scaled_with_pid, 3.0, items))
+    assert sorted(pooled) == list(range(12))
+    assert [pooled[i][0] for i in range(12)] == [local[i][0] for i in range(12)] == [3.0 * i for i in range(12)]
+    pids = {pid for _, pid in pooled.values()}
+    assert len(pids) == 2 and os.getpid() not in pids  # both workers ran items, none in this process
+    assert {pid for _, pid in local.values()} == {os.getpid()}
+
+
+def test_one_item_or_one_worker_runs_in_this_process():
+    assert dict(PoolExecutor(4).map(_scaled_with_pid, 2.0, [5.0])) == {0: (10.0, os.getpid())}
+    assert {pid for _, pid in dict(PoolExecutor(1).map(_scaled_with_pid, 1.0, [1.0, 2.0])).values()} == {os.getpid()}
+
+
+def test_an_items_error_and_a_dead_worker_reach_the_caller_as_one_line():
+    with pytest.raises(SatsfmError, match=r"^item 2.0 refused$"):
+        dict(PoolExecutor(2).map(_refused_or_dead, 2.0, [0.0, 1.0, 2.0]))
+    with pytest.raises(SatsfmError, match=r"^a worker process of _refused_or_dead died") as died:
+        dict(PoolExecutor(2).map(_refused_or_dead, 5.0, [0.0, 1.0, 6.0, 2.0]))
+    assert "\n" not in str(died.value)
+    with pytest.raises(SatsfmError, match="workers must be at least 1, got 0"):
+        PoolExecutor(0)
