@@ -11,6 +11,7 @@ import pickle
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any, Protocol, TypeVar
 
 from satsfm.errors import SatsfmError
@@ -48,10 +49,24 @@ _shared_in_worker: list[Any] = []
 """In a ``PoolExecutor`` worker: the shared input of the map it serves."""
 
 
-def _start_worker(shared_pickled: bytes) -> None:
-    """A worker's start: its libraries held to one thread before the shared input (and with it numpy and
-    OpenCV) is unpickled."""
+@contextmanager
+def _one_thread_environment() -> Iterator[None]:
+    """``THREAD_LIMITS`` at one thread in this process's environment while it lasts: the environment that
+    processes started meanwhile (the fork server and the workers) begin with, before they import numpy."""
+    saved = {name: os.environ.get(name) for name in THREAD_LIMITS}
     os.environ.update({name: "1" for name in THREAD_LIMITS})
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name)
+            else:
+                os.environ[name] = value
+
+
+def _start_worker(shared_pickled: bytes) -> None:
+    """A worker's start: OpenCV held to one thread, the shared input unpickled."""
     import cv2
 
     cv2.setNumThreads(1)
@@ -90,7 +105,8 @@ class PoolExecutor:
         try:
             with ProcessPoolExecutor(workers, context, _start_worker, (pickle.dumps(shared),)) as pool:
                 try:
-                    pending = {pool.submit(_pool_task, fn, item): i for i, item in enumerate(items)}
+                    with _one_thread_environment():  # the workers start at their first items
+                        pending = {pool.submit(_pool_task, fn, item): i for i, item in enumerate(items)}
                     while pending:
                         done, _ = wait(pending, return_when=FIRST_COMPLETED)
                         for future in done:
