@@ -6,7 +6,8 @@ import os
 import pytest
 
 from satsfm.errors import SatsfmError
-from satsfm.executor import LocalExecutor, PoolExecutor
+from satsfm.cli import main
+from satsfm.executor import LocalExecutor, PoolExecutor, worker_pool
 
 
 def _scaled_with_pid(factor: float, item: float) -> tuple[float, int]:
@@ -45,3 +46,9 @@ def test_an_items_error_and_a_dead_worker_reach_the_caller_as_one_line():
     assert "\n" not in str(died.value)
     with pytest.raises(SatsfmError, match="workers must be at least 1, got 0"):
         PoolExecutor(0)
+
+
+def test_workers_zero_is_one_per_cpu_and_a_negative_count_a_one_line_error(tmp_path, capsys):
+    assert worker_pool(0).workers == len(os.sched_getaffinity(0)) and worker_pool(3).workers == 3
+    assert main(["crossview", str(tmp_path), "--out", str(tmp_path / "out"), "--workers", "-1"]) == 2
+    assert capsys.readouterr().err.strip() == "satsfm: error: workers must be 0 (one per CPU) or more, got -1"

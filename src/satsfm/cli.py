@@ -189,10 +189,12 @@ def _cmd_sfm(args: argparse.Namespace, conf: Any) -> int:
 
 def _cmd_crossview(args: argparse.Namespace, conf: Any) -> int:
     from satsfm.crossview.pipeline import run
+    from satsfm.executor import worker_pool
     from satsfm.sfm.submodel import read_submodels
 
     submodels = read_submodels(args.out) if (Path(args.out) / "sfm" / "summary.json").exists() else []
-    hyps = run(args.site_dir, args.out, conf, submodels=submodels, calibration=args.calibration)
+    executor = worker_pool(args.workers)
+    hyps = run(args.site_dir, args.out, conf, submodels=submodels, calibration=args.calibration, executor=executor)
     label = " (SIMULATED from reference/)" if hyps.simulation else ""
     registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)
     each = f"top-{conf.top_k} hypotheses each" if conf.satellite_backend else "one per image with a GPS fix"
@@ -315,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("site_dir", type=Path, nargs="?", help="the site folder (WRIVA-CVGL layout)")
     p.add_argument("--out", type=Path, help="run folder (results go to OUT/crossview/)")
     p.add_argument("--calibration", type=Path, help="JSON of known intrinsics per image or camera, used as given")
+    p.add_argument("--workers", type=int, default=RunConfig.workers,
+                   help="processes the images run in: 0 one per CPU, 1 this process alone")  # fmt: skip
 
     p = _subcommand(sub, "align", "consensus, alignment with splits and geo-referenced outputs of a run folder",
                     _cmd_align)  # fmt: skip

@@ -77,9 +77,16 @@ def _pool_task(fn: Callable[[Any, Item], Result], item: Item) -> Result:
     return fn(_shared_in_worker[0], item)
 
 
-def usable_cpus() -> int:
+def _usable_cpus() -> int:
     """The CPUs this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def worker_pool(workers: int) -> PoolExecutor:
+    """A ``PoolExecutor`` of ``workers`` processes, 0: one per CPU this process may use."""
+    if workers < 0:
+        raise SatsfmError(f"workers must be 0 (one per CPU) or more, got {workers}")
+    return PoolExecutor(workers or _usable_cpus())
 
 
 class PoolExecutor:

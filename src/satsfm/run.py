@@ -43,7 +43,7 @@ from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
-from satsfm.executor import Executor, PoolExecutor, usable_cpus
+from satsfm.executor import Executor, worker_pool
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.settings import to_toml
@@ -145,7 +145,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
     this machine)."""
     conf = conf or RunConfig()
     site = load_site(site_dir, require_rasters=conf.crossview.validated().satellite_backend is not None)
-    executor = executor or PoolExecutor(conf.workers or usable_cpus())
+    executor = executor or worker_pool(conf.workers)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     settings = to_toml(conf)
