@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 import pytest
 
 from satsfm.alignment.pick import PickConfig, pick_hypothesis
@@ -79,3 +80,59 @@ def test_an_image_with_nothing_shared_takes_its_hypothesis_among_its_neighbours(
     assert status.startswith("crossview-fallback: not registered by SfM; its hypothesis 2 of")
     assert record["fallbacks"]["images"][stem]["hypothesis"] == 1
     assert errors[True] <= 1.0 and errors[False] >= 55.0
+
+
+def _split_off(sfm_dir: Path, names: list[str]) -> None:
+    """``names`` as SfM had mapped them into a submodel 1 of their own, out of submodel 0."""
+    whole = pycolmap.Reconstruction(sfm_dir / "0")
+    record = json.loads((sfm_dir / "0" / "submodel.json").read_text())
+    summary = json.loads((sfm_dir / "summary.json").read_text())
+    for sub_id, keep in ((0, lambda n: n not in names), (1, lambda n: n in names)):
+        rec = pycolmap.Reconstruction(whole)
+        for image in list(rec.images.values()):
+            if not keep(image.name):
+                rec.deregister_frame(image.frame_id)
+        (sfm_dir / str(sub_id)).mkdir(exist_ok=True)
+        rec.write(sfm_dir / str(sub_id))
+        images = [im for im in record["images"] if keep(im["name"])]
+        (sfm_dir / str(sub_id) / "submodel.json").write_text(
+            json.dumps(dict(record, id=sub_id, images=images, num_images=len(images)))
+        )
+    summary["submodels"] = [{"id": 0, "path": "0", "num_images": len(record["images"]) - len(names)},
+                            {"id": 1, "path": "1", "num_images": len(names)}]  # fmt: skip
+    (sfm_dir / "summary.json").write_text(json.dumps(summary))
+
+
+def test_an_image_an_unreliable_submodel_holds_keeps_its_top_1_with_its_submodel(campus_walk, walk_run, tmp_path):
+    """The walk's last four views split off into a submodel of their own whose top-1s scatter 175-250 m off
+    (unreliable), the first of them given its true place second, 2.4 m from the reliable submodel's last
+    camera: it keeps its top-1, as its submodel's placements go together (``satsfm.alignment.decide``),
+    and no pick is recorded for it (picked alone, such views were drawn to other places' cameras on the
+    tuning seeds: docs/experiments.md, 2026-12-24 eleventh). Picked alone, it would land 0.6 m off."""
+    _, out = walk_run
+    names = sorted(read_submodels(out)[0].names)
+    shutil.copytree(out / "sfm", tmp_path / "sfm")
+    _split_off(tmp_path / "sfm", names[-4:])
+    simulated = SimulatedConfig(outlier_rate=0.0, sigma_m=0.5, sigma_deg=1.0, topk_recall=1.0)
+    crossview_run(campus_walk, tmp_path, CrossviewConfig(backend="simulated", seed=3, simulated=simulated))
+    hyps_path = tmp_path / "crossview" / "hypotheses.json"
+    hyps = json.loads(hyps_path.read_text())
+    offsets_m = ((150.0, 90.0), (-180.0, 40.0), (60.0, -240.0), (-90.0, -200.0))
+    for k, (name, offset) in enumerate(zip(names[-4:], offsets_m, strict=True)):
+        mine = hyps["images"][Path(name).stem]["hypotheses"]
+        truth = dict(mine[0])
+        for h in mine:
+            h["east_m"], h["north_m"] = h["east_m"] + offset[0], h["north_m"] + offset[1]
+        if k == 0:
+            mine.insert(1, truth)
+    hyps_path.write_text(json.dumps(hyps))
+    stem = Path(names[-4]).stem
+
+    poses = run(tmp_path, AlignConfig(register=replace(AlignConfig().register, enabled=False)))
+    record = json.loads((tmp_path / "aligned" / "alignment.json").read_text())
+    error_m = next(s.error_m for s in score_site(campus_walk, tmp_path / "submission" / campus_walk.name).per_image
+                   if s.stem == stem)  # fmt: skip
+    print(f"\n{stem}: {poses[stem].status}; {error_m:.1f} m off")
+    assert poses[stem].status == "crossview-fallback: submodel unreliable"
+    assert stem not in record["fallbacks"]["images"] and error_m >= 150.0
+    assert all(poses[Path(n).stem].status == "aligned" for n in names[:-4])

@@ -1,6 +1,7 @@
-"""The images nothing placed (no reliable part holds them and registration found no pose), with
+"""The images SfM did not register and nothing placed (registration found no pose), with
 ``PickConfig.enabled``: each takes, among its own cross-view hypotheses, the one that its rank and the
-site's placed cameras back most, not always its top-1.
+site's placed cameras back most, not always its top-1. An image an unreliable submodel holds keeps its
+top-1: its submodel's placements are weighed as a whole (``satsfm.alignment.decide``).
 
 A collection's photos are taken where its other photos are: hypothesis k of an image at ENU position
 ``p_k`` is backed by ``w_k * (floor + sum_j exp(-|p_k - c_j|^2 / 2 b^2))``, ``c_j`` the placed
@@ -23,8 +24,8 @@ from satsfm.consensus.kde import Hypotheses
 class PickConfig:
     """How an image nothing placed chooses among its hypotheses (module docstring)."""
 
-    enabled: bool = False
-    """Off (the default): it takes its top-1."""
+    enabled: bool = True
+    """Off: it takes its top-1."""
     bandwidth_m: float = 10.0
     """A placed camera at distance ``d`` backs a hypothesis by ``exp(-d^2 / 2 b^2)``, m."""
     floor: float = 0.3

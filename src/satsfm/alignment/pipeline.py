@@ -13,8 +13,8 @@ An unreliable submodel's placements are weighed against the reliable parts' came
 (``satsfm.alignment.decide``). The placed parts merge into one model, bundle-adjusted with the hypotheses
 that agree as position priors when ``refine`` is on (``satsfm.alignment.refine``); the images no part
 placed are then registered into it by their verified matches where they can
-(``satsfm.alignment.register``); with ``pick`` on, each of the rest takes the hypothesis that its rank and
-the placed cameras back most (``satsfm.alignment.pick``).
+(``satsfm.alignment.register``); with ``pick`` on, each of the rest that SfM did not register takes the
+hypothesis that its rank and the placed cameras back most (``satsfm.alignment.pick``).
 
 Per image ``status``: ``aligned`` (in a reliable part), ``aligned-outlier`` (kept with its submodel's
 alignment though no hypothesis agrees), ``aligned-decided`` (in an unreliable submodel, placed by the one
@@ -200,7 +200,8 @@ def run(out_dir: str | Path, conf: AlignConfig | None = None) -> dict[str, Image
     picks: dict[str, dict] = {}
     standing = [p for p in poses.values() if p.status == "aligned" or p.status.startswith("aligned-registered")]
     placed_en_m = np.array([(p.east_m, p.north_m) for p in standing]).reshape(-1, 2)
-    for stem in (s for s in fallbacks if s not in registrations and conf.pick.enabled):
+    # an image its submodel holds goes with its submodel's decision; only one SfM did not register picks alone
+    for stem in (s for s in fallbacks if s not in registrations and s not in registered and conf.pick.enabled):
         pick = pick_hypothesis(hypothesis_arrays(hyps, [stem]), placed_en_m, conf.consensus.rank_weight_decay,
                                conf.pick)  # fmt: skip
         picks[stem] = {"hypothesis": pick.index, "share": pick.share, "placed_near": pick.placed_near}
