@@ -33,8 +33,9 @@ class RunConfig:
     """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
     from EXIF and SfM's self-calibration."""
     workers: int = 0
-    """Processes of this machine the cross-view stage's images run in (``satsfm.executor.PoolExecutor``): 0
-    one per CPU this process may use, 1 this process alone. The hypotheses are the same for any number."""
+    """Processes of this machine the cross-view stage's images run in (``satsfm.executor.worker_pool``): 0
+    one per CPU this process may use (as many as the available memory holds), 1 this process alone. The
+    hypotheses are the same for any number."""
 
 
 @dataclass(frozen=True)

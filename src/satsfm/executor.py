@@ -77,16 +77,34 @@ def _pool_task(fn: Callable[[Any, Item], Result], item: Item) -> Result:
     return fn(_shared_in_worker[0], item)
 
 
+WORKER_MEMORY_BYTES = 2**29
+"""What ``worker_pool(0)`` counts for each worker, twice the peak of a classical cross-view worker on a
+60-view campus (240 MB): it starts no more workers than the memory available holds."""
+
+
 def _usable_cpus() -> int:
     """The CPUs this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
+def _available_memory_bytes() -> int | None:
+    """Linux's ``MemAvailable``; None where there is no ``/proc/meminfo``."""
+    try:
+        with open("/proc/meminfo") as lines:
+            return next(int(line.split()[1]) * 1024 for line in lines if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        return None
+
+
 def worker_pool(workers: int) -> PoolExecutor:
-    """A ``PoolExecutor`` of ``workers`` processes, 0: one per CPU this process may use."""
+    """A ``PoolExecutor`` of ``workers`` processes; 0: one per CPU this process may use, no more than the
+    available memory holds at ``WORKER_MEMORY_BYTES`` each."""
     if workers < 0:
         raise SatsfmError(f"workers must be 0 (one per CPU) or more, got {workers}")
-    return PoolExecutor(workers or _usable_cpus())
+    if workers == 0:
+        available = _available_memory_bytes()
+        workers = _usable_cpus() if available is None else max(1, min(_usable_cpus(), available // WORKER_MEMORY_BYTES))
+    return PoolExecutor(workers)
 
 
 class PoolExecutor:
