@@ -78,8 +78,8 @@ def _pool_task(fn: Callable[[Any, Item], Result], item: Item) -> Result:
 
 
 WORKER_MEMORY_BYTES = 2**29
-"""What ``worker_pool(0)`` counts for each worker, twice the peak of a classical cross-view worker on a
-60-view campus (240 MB): it starts no more workers than the memory available holds."""
+"""What ``worker_pool(0)`` counts for each worker, about twice the peak of a classical cross-view worker
+on a 60-view campus (240 MB): it starts no more workers than the memory available holds."""
 
 
 def _usable_cpus() -> int:
@@ -108,9 +108,9 @@ def worker_pool(workers: int) -> PoolExecutor:
 
 
 class PoolExecutor:
-    """Items in ``workers`` processes of this machine, started for each map (``forkserver``: the workers
-    inherit no threads of this one), each sent the map's shared input once; one item, or one worker, runs
-    in this process."""
+    """Items in ``workers`` processes of this machine, started for each map (``forkserver``, or ``spawn``
+    where there is none: the workers inherit no threads of this one), each sent the map's shared input
+    once; one item, or one worker, runs in this process."""
 
     name = "pool"
 
@@ -125,8 +125,10 @@ class PoolExecutor:
         if workers <= 1:
             yield from LocalExecutor().map(fn, shared, items)
             return
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload([fn.__module__])  # imported once, by the server its workers fork from
+        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"  # Windows
+        context = multiprocessing.get_context(method)
+        if method == "forkserver":
+            multiprocessing.set_forkserver_preload([fn.__module__])  # imported once, by the server workers fork from
         try:
             with ProcessPoolExecutor(workers, context, _start_worker, (pickle.dumps(shared),)) as pool:
                 try:
