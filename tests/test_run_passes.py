@@ -1,6 +1,7 @@
 """`satsfm run` keeps the pass whose alignment more cross-view evidence backs."""
 
 import json
+from dataclasses import replace
 
 import satsfm.run as run_module
 from satsfm.alignment.split import AlignConfig
@@ -17,8 +18,8 @@ def _tree(folder):
 def test_a_second_pass_less_backed_than_the_first_is_set_aside(campus_walk, tmp_path, monkeypatch):
     """The support is made to favour the first pass (the choice's inputs, not what is tested): ``OUT/``
     takes the first pass's SfM and cross-view results and aligns them as the first pass's own alignment
-    did, the second pass's outputs move to ``OUT/second/``, and a rerun keeps the choice without redoing
-    either pass."""
+    did, the second pass's outputs move to ``OUT/second/``, and a rerun (in this process alone this time)
+    keeps the choice without redoing either pass."""
     calls = []
     monkeypatch.setattr(run_module, "alignment_support", lambda poses: calls.append(poses) or 2.0 - len(calls))
     out = tmp_path / "run"
@@ -35,7 +36,7 @@ def test_a_second_pass_less_backed_than_the_first_is_set_aside(campus_walk, tmp_
     assert json.loads((out / "second" / "sfm" / "steps.json").read_text())["prune"] != json.loads(
         (out / "sfm" / "steps.json").read_text())["prune"]  # fmt: skip
     before = (out / "passes.json").stat().st_mtime_ns
-    run_module.run(campus_walk, out, conf)
+    run_module.run(campus_walk, out, replace(conf, workers=1))
     assert len(calls) == 2 and (out / "passes.json").stat().st_mtime_ns == before
     assert (out / "second" / "sfm").is_dir()
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -174,8 +175,9 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                                  calibration=conf.calibration, executor=executor)  # fmt: skip
         if two_passes:
             passes_path = out_dir / "passes.json"
-            # the choice stands while the settings and the first pass's hypotheses do
-            key = hashlib.sha1(settings.encode() + (first / "crossview" / "hypotheses.json").read_bytes()).hexdigest()
+            # the choice stands while the settings (but where the images ran) and the first pass's hypotheses do
+            deciding = to_toml(replace(conf, workers=RunConfig.workers)).encode()
+            key = hashlib.sha1(deciding + (first / "crossview" / "hypotheses.json").read_bytes()).hexdigest()
             passes = read_json_object(passes_path) if passes_path.exists() else {}
             if passes.get("key") != key:
                 _restore_second_pass(out_dir)  # a first pass kept before: the second resumes, not redone
