@@ -8,6 +8,8 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -65,12 +67,31 @@ def _one_thread_environment() -> Iterator[None]:
                 os.environ[name] = value
 
 
-def _start_worker(shared_pickled: bytes) -> None:
-    """A worker's start: OpenCV held to one thread, the shared input unpickled."""
+PARENT_CHECK_S = 1.0
+"""How often a ``PoolExecutor`` worker checks that the process whose pool it serves is still there."""
+
+
+def _start_worker(shared_pickled: bytes, parent_pid: int) -> None:
+    """A worker's start: OpenCV held to one thread, the watch on its pool's process started, the shared
+    input unpickled."""
     import cv2
 
     cv2.setNumThreads(1)
+    threading.Thread(target=_end_with, args=(parent_pid,), name="end-with-parent", daemon=True).start()
     _shared_in_worker.append(pickle.loads(shared_pickled))
+
+
+def _end_with(parent_pid: int) -> None:
+    """Ends this worker once process ``parent_pid`` is gone: a pool whose process was killed has no one to
+    tell its workers, which would otherwise wait for items for ever (and keep its fork server alive)."""
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        try:
+            os.kill(parent_pid, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # there, though not ours to signal
+            pass
 
 
 def _pool_task(fn: Callable[[Any, Item], Result], item: Item) -> Result:
@@ -130,7 +151,7 @@ class PoolExecutor:
         if method == "forkserver":
             multiprocessing.set_forkserver_preload([fn.__module__])  # imported once, by the server workers fork from
         try:
-            with ProcessPoolExecutor(workers, context, _start_worker, (pickle.dumps(shared),)) as pool:
+            with ProcessPoolExecutor(workers, context, _start_worker, (pickle.dumps(shared), os.getpid())) as pool:
                 try:
                     with _one_thread_environment():  # the workers start at their first items
                         pending = {pool.submit(_pool_task, fn, item): i for i, item in enumerate(items)}
