@@ -63,3 +63,16 @@ def test_workers_zero_is_one_per_cpu_the_memory_holds_and_a_negative_count_a_one
     assert available is not None and available > 0  # this machine's /proc/meminfo read
     assert main(["crossview", str(tmp_path), "--out", str(tmp_path / "out"), "--workers", "-1"]) == 2
     assert capsys.readouterr().err.strip() == "satsfm: error: workers must be 0 (one per CPU) or more, got -1"
+
+
+def test_only_a_backend_whose_images_take_seconds_gets_worker_processes_by_default():
+    from satsfm.crossview.config import CrossviewConfig
+    from satsfm.crossview.pipeline import default_executor
+
+    for backend in ("classical", "classical+gps", "ensemble"):
+        pool = default_executor(CrossviewConfig(backend=backend), 2)
+        assert isinstance(pool, PoolExecutor) and pool.workers == 2
+    for backend in ("simulated", "learned", "gps"):
+        assert default_executor(CrossviewConfig(backend=backend), 2) is None
+    with pytest.raises(SatsfmError, match="workers must be 0 .one per CPU. or more, got -2"):
+        default_executor(CrossviewConfig(backend="simulated"), -2)

@@ -188,12 +188,11 @@ def _cmd_sfm(args: argparse.Namespace, conf: Any) -> int:
 
 
 def _cmd_crossview(args: argparse.Namespace, conf: Any) -> int:
-    from satsfm.crossview.pipeline import run
-    from satsfm.executor import worker_pool
+    from satsfm.crossview.pipeline import default_executor, run
     from satsfm.sfm.submodel import read_submodels
 
     submodels = read_submodels(args.out) if (Path(args.out) / "sfm" / "summary.json").exists() else []
-    executor = worker_pool(args.workers)
+    executor = default_executor(conf, args.workers)
     hyps = run(args.site_dir, args.out, conf, submodels=submodels, calibration=args.calibration, executor=executor)
     label = " (SIMULATED from reference/)" if hyps.simulation else ""
     registered = {Path(im.name).stem for sub in submodels for im in sub.images} & set(hyps.images)

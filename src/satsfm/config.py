@@ -33,9 +33,10 @@ class RunConfig:
     """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
     from EXIF and SfM's self-calibration."""
     workers: int = 0
-    """Processes of this machine the cross-view stage's images run in (``satsfm.executor.worker_pool``): 0
-    one per CPU this process may use (as many as the available memory holds), 1 this process alone. The
-    hypotheses are the same for any number."""
+    """Processes of this machine the cross-view stage's images run in (``satsfm.executor.worker_pool``,
+    for a backend that gains from them: ``crossview.backends.gains_from_workers``): 0 one per CPU this
+    process may use (as many as the available memory holds), 1 this process alone. The hypotheses are the
+    same for any number."""
 
 
 @dataclass(frozen=True)

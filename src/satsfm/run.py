@@ -41,10 +41,11 @@ from satsfm.alignment.poses import ImagePose
 from satsfm.config import DemoConfig, RunConfig
 from satsfm.crossview.backends import takes_camera_height
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
+from satsfm.crossview.pipeline import default_executor
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.evaluation.report import write_report
 from satsfm.evaluation.summaries import evaluate_if_reference
-from satsfm.executor import Executor, worker_pool
+from satsfm.executor import Executor
 from satsfm.io.jsonfile import read_json_object, write_json
 from satsfm.io.site import load_site
 from satsfm.settings import to_toml
@@ -143,10 +144,10 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
         executor: Executor | None = None) -> dict:  # fmt: skip
     """Run everything; returns the stage timings and, with reference metadata, the scores. ``executor``:
     where the cross-view stage's images run (``satsfm.executor``; by default ``conf.workers`` processes of
-    this machine)."""
+    this machine for a backend that gains from them, else this process: ``crossview.pipeline.default_executor``)."""
     conf = conf or RunConfig()
     site = load_site(site_dir, require_rasters=conf.crossview.validated().satellite_backend is not None)
-    executor = executor or worker_pool(conf.workers)
+    executor = executor or default_executor(conf.crossview, conf.workers)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     settings = to_toml(conf)

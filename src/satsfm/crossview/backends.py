@@ -163,6 +163,14 @@ def takes_camera_height(conf: CrossviewConfig) -> bool:
     return conf.validated().satellite_backend in ("classical", "ensemble")
 
 
+def gains_from_workers(conf: CrossviewConfig) -> bool:
+    """Whether the images of the backend ``conf`` names take long enough for worker processes
+    (``satsfm.executor.worker_pool``) to pay for their start, about 0.5 s a round of images: the classical
+    matcher's seconds an image, alone or in the ensemble; the simulation's images take milliseconds, the
+    learned backend's network runs on threads of its own, and ``gps`` alone matches nothing."""
+    return conf.validated().satellite_backend in ("classical", "ensemble")
+
+
 def make_backend(conf: CrossviewConfig) -> Backend | None:
     """The cross-view backend ``conf.backend`` names, with its settings (None for ``gps`` alone); a
     one-line error for an unknown one."""

@@ -33,7 +33,14 @@ import numpy as np
 from tqdm import tqdm
 
 from satsfm.camera.prior import NO_PRIOR, read_image_cameras
-from satsfm.crossview.backends import Backend, Query, SearchArea, backend_settings, make_backend
+from satsfm.crossview.backends import (
+    Backend,
+    Query,
+    SearchArea,
+    backend_settings,
+    gains_from_workers,
+    make_backend,
+)
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.gravity import GravityCheck, check_gravity
 from satsfm.crossview.hypotheses import (
@@ -46,7 +53,7 @@ from satsfm.crossview.hypotheses import (
 from satsfm.crossview.store import ImageStore
 from satsfm.crossview.tiling import site_frame, tile_raster
 from satsfm.errors import SatsfmError
-from satsfm.executor import Executor
+from satsfm.executor import Executor, worker_pool
 from satsfm.geo.raster import GeoRaster
 from satsfm.gps.source import frame_of_fixes, gps_hypotheses, pooled, read_fixes
 from satsfm.io.jsonfile import read_json_object, write_json
@@ -133,6 +140,14 @@ def _queries_digest(queries: Sequence[Query]) -> str:
         if q.ground_rows_px is not None:
             digest.update(q.ground_rows_px.tobytes())
     return digest.hexdigest()
+
+
+def default_executor(conf: CrossviewConfig, workers: int) -> Executor | None:
+    """Where the images of ``conf``'s backend run unless told: ``workers`` processes of this machine
+    (``satsfm.executor.worker_pool``, 0: one per CPU) for a backend that gains from them
+    (``backends.gains_from_workers``), else this process (None); a negative count is refused either way."""
+    pool = worker_pool(workers)
+    return pool if gains_from_workers(conf) else None
 
 
 def run(
