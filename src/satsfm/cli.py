@@ -158,7 +158,7 @@ def _cmd_calibrate(args: argparse.Namespace, conf: Any) -> int:
     if not args.sites:
         raise SatsfmError("satsfm calibrate needs --sites DIR [DIR ...] (posed sites: reference/ as labels)")
     sites = [site for d in args.sites for site in _site_folders(d)]
-    path = calibrate(sites, args.out, conf)
+    path = calibrate(sites, args.out, conf, args.workers)
     print(f"scores of the ensemble's backends calibrated on {len(sites)} sites: {path}")
     return 0
 
@@ -349,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sites", type=Path, nargs="+", metavar="DIR", help="posed sites, or folders of them (not the "
                    "models' training sites)")  # fmt: skip
     p.add_argument("--out", type=Path, help="calibration folder (calibration.json, labels, each site's hypotheses)")
+    p.add_argument("--workers", type=int, default=RunConfig.workers,
+                   help="processes the classical matcher's images run in: 0 one per CPU, 1 this one")  # fmt: skip
 
     p = _subcommand(sub, "evaluate", "the paper's tables and error CDFs of a run folder against reference/",
                     _cmd_evaluate)  # fmt: skip

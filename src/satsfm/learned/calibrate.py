@@ -26,6 +26,7 @@ from satsfm.crossview.backends import part_settings
 from satsfm.crossview.calibration import WITHIN_M, Calibration, fit_score_map, write_calibration
 from satsfm.crossview.config import ENSEMBLE_PARTS, CrossviewConfig, EnsembleConfig
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND
+from satsfm.crossview.pipeline import default_executor
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.crossview.tiling import site_frame
 from satsfm.errors import SatsfmError
@@ -38,9 +39,11 @@ log = logging.getLogger(__name__)
 LABEL_COLUMNS = ("part", "site", "image", "rank", "score", "distance_m")
 
 
-def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfig | None = None) -> Path:
+def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfig | None = None,
+              workers: int = 1) -> Path:  # fmt: skip
     """Fit the score calibration of the ensemble's parts, run with ``conf``'s settings, on posed ``sites``;
-    the path of ``OUT/calibration.json``."""
+    the path of ``OUT/calibration.json``. ``workers``: the processes a part's images run in where it gains
+    from them (``crossview.pipeline.default_executor``; 0: one per CPU)."""
     conf = replace(conf or CrossviewConfig(), ensemble=EnsembleConfig())
     if not sites:
         raise SatsfmError("satsfm calibrate needs one or more posed sites")
@@ -57,7 +60,9 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
         frame = site_frame([GeoRaster(path) for path in site.raster_paths])  # the frame of both parts' hypotheses
         truth = {p.stem: (p.east_m, p.north_m) for p in posed_images(site, frame)}
         for part in ENSEMBLE_PARTS:
-            hyps = crossview_run(site.root, out / "sites" / site.name / part, replace(conf, backend=part))
+            part_conf = replace(conf, backend=part)
+            hyps = crossview_run(site.root, out / "sites" / site.name / part, part_conf,
+                                 executor=default_executor(part_conf, workers))  # fmt: skip
             for stem, image in sorted(hyps.images.items()):
                 if stem not in truth:
                     continue
