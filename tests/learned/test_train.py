@@ -93,8 +93,6 @@ def test_the_learned_backend_gives_top_k_placements_flagged_retrieval_only(train
         assert 0.0 < image.confidence <= 1.0
         positions = [(h.east_m, h.north_m) for h in image.hypotheses]
         assert all(math.dist(a, b) >= 35.0 for k, a in enumerate(positions) for b in positions[k + 1 :])
-    with pytest.raises(SatsfmError, match="needs trained weights"):
-        crossview_run(campus_walk, tmp_path / "none", dataclasses.replace(conf, learned=LearnedConfig()))
 
 
 def test_the_satellite_features_are_kept_beside_the_outputs_and_taken_up_again(trained, campus_walk, tmp_path):
@@ -199,5 +197,5 @@ def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
     assert main([*run, "--score-calibration", str(cal), *models[:-1], "3"]) == 2
     assert "fitted with other settings of the classical backend" in capsys.readouterr().err
     assert main([*run, *models]) == 2
-    assert capsys.readouterr().err.strip().endswith("needs a score calibration (--score-calibration CAL, from satsfm "
-                                                    "calibrate)")  # fmt: skip
+    assert capsys.readouterr().err.strip().endswith("needs a score calibration of these models (--score-calibration "
+                                                    "CAL, from satsfm calibrate)")  # fmt: skip

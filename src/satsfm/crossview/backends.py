@@ -131,9 +131,10 @@ def part_settings(conf: CrossviewConfig, name: str) -> dict:
     if name == "learned":
         from satsfm.learned.backend import weights_of
 
-        settings["weights_sha1"] = weights_of(conf.learned.weights).sha1
-        if conf.learned.fine_weights is not None:
-            settings["fine_weights_sha1"] = weights_of(conf.learned.fine_weights, "fine").sha1
+        settings["weights_sha1"] = weights_of(conf.learned.weights_path()).sha1
+        fine = conf.learned.fine_weights_path()
+        if fine is not None:
+            settings["fine_weights_sha1"] = weights_of(fine, "fine").sha1
     return {"top_k": conf.top_k, "seed": conf.seed, **settings}
 
 

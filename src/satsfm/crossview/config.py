@@ -47,7 +47,8 @@ class EnsembleConfig:
 
     calibration: str | None = None
     """The score calibration ``satsfm calibrate --out CAL`` wrote (``CAL/calibration.json`` or ``CAL``),
-    made with the same settings of both backends."""
+    made with the same settings of both backends; none: the one satsfm ships for its shipped learned models
+    (refused beside models of the user's own)."""
 
 
 @dataclass(frozen=True)
@@ -55,8 +56,9 @@ class CrossviewConfig:
     """What the cross-view stage does."""
 
     backend: str = "classical"
-    """Which backend makes the hypotheses: ``classical`` (training-free), ``learned`` (a trained retriever,
-    ``satsfm train retrieval``), ``ensemble`` (both, their scores calibrated by ``satsfm calibrate``) or
+    """Which backend makes the hypotheses: ``classical`` (training-free), ``learned`` (a trained retriever and
+    fine matcher: those satsfm ships, or yours from ``satsfm train``), ``ensemble`` (both, their scores
+    calibrated: the shipped calibration, or ``satsfm calibrate``'s) or
     ``simulated`` (drawn from the site's truth by ``simulated``'s noise model, labelled as a simulation
     everywhere); ``gps`` (each photo's EXIF GPS fix alone, no satellite needed), or a cross-view backend
     pooled with it (``classical+gps``)."""

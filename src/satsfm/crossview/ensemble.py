@@ -26,6 +26,7 @@ from satsfm.crossview.hypotheses import FALLBACK_BACKEND, ImageHypotheses
 from satsfm.crossview.store import ImageStore
 from satsfm.errors import SatsfmError
 from satsfm.executor import Executor
+from satsfm.learned.config import SHIPPED_DIR
 
 if TYPE_CHECKING:
     from satsfm.crossview.config import CrossviewConfig
@@ -52,11 +53,15 @@ def check_calibration(calibration: Calibration, conf: CrossviewConfig, path: Pat
 
 
 def calibration_file(conf: CrossviewConfig) -> Path:
-    """The ensemble's score calibration file; a one-line error when none is given or it is not there."""
-    if conf.ensemble.calibration is None:
-        raise SatsfmError("the ensemble backend needs a score calibration (--score-calibration CAL, from "
-                          "satsfm calibrate)")  # fmt: skip
-    return calibration_path(conf.ensemble.calibration)
+    """The ensemble's score calibration file: the one given, else the one satsfm ships for its shipped models
+    (``learned.config.SHIPPED_DIR``); a one-line error when it is not there, or none is given beside models
+    of the user's own."""
+    if conf.ensemble.calibration is not None:
+        return calibration_path(conf.ensemble.calibration)
+    if not conf.learned.shipped:
+        raise SatsfmError("the ensemble backend needs a score calibration of these models (--score-calibration "
+                          "CAL, from satsfm calibrate)")  # fmt: skip
+    return calibration_path(SHIPPED_DIR / "calibration.json")
 
 
 class EnsembleBackend:

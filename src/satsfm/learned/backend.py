@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import os
 from collections.abc import Sequence
@@ -41,6 +42,8 @@ from satsfm.io.jsonfile import read_json_object
 from satsfm.learned.config import LearnedConfig, RefineConfig, RetrievalModelConfig
 from satsfm.learned.data import EnuImage, bev_of, enu_image
 from satsfm.settings import from_mapping
+
+log = logging.getLogger(__name__)
 
 NAME = "learned"
 
@@ -86,12 +89,10 @@ class Trained:
         return network.to(conf.device).eval()
 
 
-def weights_of(path: str | Path | None, model_name: str = "retrieval") -> Trained:
+def weights_of(path: str | Path, model_name: str = "retrieval") -> Trained:
     """The model of a training run folder (or of its ``model.safetensors``) of the model named; a one-line
     error for a run of the other model."""
-    flag, what = ("--weights", "retriever") if model_name == "retrieval" else ("--fine-weights", "fine matcher")
-    if path is None:
-        raise SatsfmError(f"the learned backend needs trained weights: {flag} RUN (satsfm train {model_name})")
+    what = "retriever" if model_name == "retrieval" else "fine matcher"
     path = Path(path)
     run = path if path.is_dir() else path.parent
     weights = run / "model.safetensors" if path.is_dir() else path
@@ -251,9 +252,13 @@ class LearnedBackend:
             raise SatsfmError("learned backend: needs top_k >= 1")
         require_torch()
         self.top_k, self.seed, self.conf = top_k, seed, conf
-        self.trained = {"retrieval": weights_of(conf.weights)}
-        if conf.fine_weights is not None:
-            self.trained["fine"] = weights_of(conf.fine_weights, "fine")
+        self.trained = {"retrieval": weights_of(conf.weights_path())}
+        fine = conf.fine_weights_path()
+        if fine is not None:
+            self.trained["fine"] = weights_of(fine, "fine")
+        if conf.weights is None:
+            log.info("learned backend: satsfm's shipped models, trained on generated sites only (for photos of "
+                     "real places, train on posed sites of your own: satsfm train)")  # fmt: skip
         self._networks: dict[str, Any] = {}
         self._embedded: dict[str, Embedded] = {}
 
