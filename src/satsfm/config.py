@@ -28,13 +28,13 @@ class RunConfig:
     measured_heights: bool = True
     """After the two passes, the kept one's cross-view stage again with each reliably placed camera's height
     as its aligned model measures it, aligned again, and kept where its placements are backed at least as
-    well (``satsfm.run``); with a backend that takes the height (``crossview.backends.takes_camera_height``)."""
+    well (``satsfm.run``); with a backend that takes the height (``crossview.backends.runs_classical``)."""
     calibration: str | None = None
     """A calibration file (``satsfm.camera.calibration``): those cameras are used as given; the others come
     from EXIF and SfM's self-calibration."""
     workers: int = 0
     """Processes of this machine the cross-view stage's images run in (``satsfm.executor.worker_pool``,
-    for a backend that gains from them: ``crossview.backends.gains_from_workers``): 0 one per CPU this
+    for a backend that gains from them: ``crossview.backends.runs_classical``): 0 one per CPU this
     process may use (as many as the available memory holds), 1 this process alone. The hypotheses are the
     same for any number."""
 

@@ -39,7 +39,7 @@ import numpy as np
 from satsfm.alignment.pipeline import run as align_run
 from satsfm.alignment.poses import ImagePose
 from satsfm.config import DemoConfig, RunConfig
-from satsfm.crossview.backends import takes_camera_height
+from satsfm.crossview.backends import runs_classical
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, HypothesisSet
 from satsfm.crossview.pipeline import default_executor
 from satsfm.crossview.pipeline import run as crossview_run
@@ -201,7 +201,7 @@ def run(site_dir: str | Path, out_dir: str | Path, conf: RunConfig | None = None
                 passes = {"kept": kept, "support": support, "key": key}
                 for name in ("unmeasured", "measured"):  # an earlier choice's
                     shutil.rmtree(out_dir / name, ignore_errors=True)
-                if conf.measured_heights and takes_camera_height(conf.crossview):
+                if conf.measured_heights and runs_classical(conf.crossview):
                     with timed(timings, "heights"):
                         passes["heights"] = _with_measured_heights(site.root, out_dir, conf, executor, support[kept])
                 write_json(passes_path, passes)

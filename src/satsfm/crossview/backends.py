@@ -158,17 +158,12 @@ def backend_settings(conf: CrossviewConfig) -> dict:
     return {"simulation": name == "simulated", **settings}
 
 
-def takes_camera_height(conf: CrossviewConfig) -> bool:
-    """Whether the backend ``conf`` names warps its views at a query's measured height
-    (``Query.camera_height_m``): the classical matcher, alone or in the ensemble."""
-    return conf.validated().satellite_backend in ("classical", "ensemble")
-
-
-def gains_from_workers(conf: CrossviewConfig) -> bool:
-    """Whether the images of the backend ``conf`` names take long enough for worker processes
-    (``satsfm.executor.worker_pool``) to pay for their start, about 0.5 s a round of images: the classical
-    matcher's seconds an image, alone or in the ensemble; the simulation's images take milliseconds, the
-    learned backend's network runs on threads of its own, and ``gps`` alone matches nothing."""
+def runs_classical(conf: CrossviewConfig) -> bool:
+    """Whether the backend ``conf`` names runs the classical matcher, alone or in the ensemble: the one
+    backend that warps its views at a query's measured height (``Query.camera_height_m``), and whose
+    seconds an image pay for worker processes (``satsfm.executor.worker_pool``, about 0.5 s to start a
+    round of images; the simulation's images take milliseconds, the learned backend's network runs on
+    threads of its own, and ``gps`` alone matches nothing)."""
     return conf.validated().satellite_backend in ("classical", "ensemble")
 
 

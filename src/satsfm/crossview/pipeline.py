@@ -38,8 +38,8 @@ from satsfm.crossview.backends import (
     Query,
     SearchArea,
     backend_settings,
-    gains_from_workers,
     make_backend,
+    runs_classical,
 )
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.gravity import GravityCheck, check_gravity
@@ -145,9 +145,9 @@ def _queries_digest(queries: Sequence[Query]) -> str:
 def default_executor(conf: CrossviewConfig, workers: int) -> Executor | None:
     """Where the images of ``conf``'s backend run unless told: ``workers`` processes of this machine
     (``satsfm.executor.worker_pool``, 0: one per CPU) for a backend that gains from them
-    (``backends.gains_from_workers``), else this process (None); a negative count is refused either way."""
+    (``backends.runs_classical``), else this process (None); a negative count is refused either way."""
     pool = worker_pool(workers)
-    return pool if gains_from_workers(conf) else None
+    return pool if runs_classical(conf) else None
 
 
 def run(

@@ -52,6 +52,8 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
     # the settings of the ensemble it calibrates (each part runs with them)
     ensemble_conf = replace(conf, backend="ensemble")
     (out / "config.toml").write_text(f"# satsfm calibrate {' '.join(map(str, sites))}\n" + to_toml(ensemble_conf))
+    parts = {part: replace(conf, backend=part) for part in ENSEMBLE_PARTS}
+    executors = {part: default_executor(part_conf, workers) for part, part_conf in parts.items()}
     rows: list[tuple[str, str, str, int, float, float]] = []
     names = []
     for site_dir in sites:
@@ -59,10 +61,8 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
         names.append(site.name)
         frame = site_frame([GeoRaster(path) for path in site.raster_paths])  # the frame of both parts' hypotheses
         truth = {p.stem: (p.east_m, p.north_m) for p in posed_images(site, frame)}
-        for part in ENSEMBLE_PARTS:
-            part_conf = replace(conf, backend=part)
-            hyps = crossview_run(site.root, out / "sites" / site.name / part, part_conf,
-                                 executor=default_executor(part_conf, workers))  # fmt: skip
+        for part, part_conf in parts.items():
+            hyps = crossview_run(site.root, out / "sites" / site.name / part, part_conf, executor=executors[part])
             for stem, image in sorted(hyps.images.items()):
                 if stem not in truth:
                     continue
