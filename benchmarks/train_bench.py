@@ -1,11 +1,11 @@
-"""The learned retriever's cost on this machine: a training collection made (``satsfm synth --seeds``, tuning
+"""The learned retriever's cost on this machine: a training collection made (``satsfm synth --seeds``, training
 seeds, campus and degraded step 4 mixed, two generators at a time), ``satsfm train retrieval --preset
 cpu-tiny`` on it, then its inference on a 420 m search area once the satellite is embedded (seconds per
 image on one core, and the process's peak memory). Writes the table to ``--results``.
 
 Run by hand (not a test), on a machine otherwise idle:
 
-    python benchmarks/train_bench.py [--out DIR] [--campus 100-107] [--degraded 108-115] [--model fine]
+    python benchmarks/train_bench.py [--out DIR] [--campus 100-109] [--degraded 108-117] [--model fine]
                                      [--results benchmarks/results/train.md]
 
 The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``. ``--model fine``
@@ -87,8 +87,8 @@ def _commit() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("train-bench"))
-    parser.add_argument("--campus", default="100-107", help="campus seeds (tuning seeds only)")
-    parser.add_argument("--degraded", default="108-115", help="degraded --step 4 seeds")
+    parser.add_argument("--campus", default="100-109", help="campus seeds (training seeds: not tuning, not held out)")
+    parser.add_argument("--degraded", default="108-117", help="degraded --step 4 seeds")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--model", choices=("retrieval", "fine"), default="retrieval", help="which model to train")
     parser.add_argument("--fine", type=Path, help="with --inference-only: refine with the fine matcher trained here")

@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -55,3 +57,29 @@ def test_without_sfm_the_vanishing_point_localizes_views_the_pitch_search_misses
         within[vanishing_point] = int(np.sum(np.array(errors_m) < 5.0))
     print(f"\ntop-1 within 5 m: vanishing point {within[True]}, pitch search {within[False]}")
     assert within[True] >= 6 and within[True] >= within[False] + 3  # measured: 7 against 2
+
+
+def test_the_learned_backend_takes_a_loose_vanishing_point_where_the_strict_one_is_not_found(tmp_path):
+    from satsfm.crossview.classical.view import pinhole
+    from satsfm.learned.backend import query_view
+    from satsfm.learned.config import LearnedConfig
+
+    conf = LearnedConfig()
+    K = pinhole(640, 480, conf.unknown_hfov_deg)  # the camera an image without intrinsics is given
+    pitch = np.radians(-5.0)
+    vanishing = K @ np.array([0.0, -np.cos(pitch), np.sin(pitch)])  # world up, camera axes: below the image
+    vanishing_px = vanishing[:2] / vanishing[2]
+    image = np.full((480, 640, 3), 90, np.uint8)
+    for x in (60.0, 580.0):  # two poles: about six segments, fewer than the strict search's eight
+        base = np.array([x, 420.0])
+        top = base - (vanishing_px - base) / np.linalg.norm(vanishing_px - base) * 300
+        cv2.line(image, tuple(np.round(base).astype(int)), tuple(np.round(top).astype(int)), (230, 230, 230), 9)
+    path = tmp_path / "poles.png"
+    cv2.imwrite(str(path), image)
+    query = Query(path.stem, path, None)
+    strict = dataclasses.replace(conf, loose_vanishing_min_inliers=8, loose_vanishing_max_error_deg=0.5)
+    strict_view, view = query_view(query, strict, 0), query_view(query, conf, 0)
+    assert strict_view is not None and view is not None
+    assert strict_view.pitch_deg == conf.pitch_deg  # not found: the assumed pitch
+    assert any("loose vertical vanishing point" in note for note in view.notes)
+    assert abs(view.pitch_deg - -5.0) <= 0.3 and abs(view.roll_deg) <= 0.3

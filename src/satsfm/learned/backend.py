@@ -6,10 +6,10 @@ fine matcher the retriever's placements, coarse headings and logits, flagged ``r
 
 The satellite's features and their spectra are computed once per site (before the images are sent to an
 executor), the features kept in the area's cache folder (``OUT/crossview/satellite/``) for later runs and
-for an executor's workers; each image's BEV uses its SfM gravity, else its vertical vanishing point, else
-``pitch_deg``; its camera as the query has it, else a pinhole of ``unknown_hfov_deg``. The confidence is the
-softmax probability of the placements within ``peak_separation_m`` of the top one. Nothing here reads
-``reference/``.
+for an executor's workers; each image's BEV uses its SfM gravity, else its vertical vanishing point (strict,
+then loose), else ``pitch_deg``; its camera as the query has it, else a pinhole of ``unknown_hfov_deg``. The
+confidence is the softmax probability of the placements within ``peak_separation_m`` of the top one. Nothing
+here reads ``reference/``.
 """
 
 from __future__ import annotations
@@ -179,7 +179,8 @@ class View:
 
 def query_view(query: Query, conf: LearnedConfig, seed: int) -> View | None:
     """The query's view: its camera as the query has it, else a pinhole of ``unknown_hfov_deg``; its SfM
-    gravity, else its vertical vanishing point, else ``pitch_deg``; None when it cannot be read."""
+    gravity, else its vertical vanishing point (strict, then ``loose_vanishing_*``), else ``pitch_deg``; None
+    when it cannot be read."""
     image = read_bgr(query.image_path)
     if image is None:
         return None
@@ -195,6 +196,11 @@ def query_view(query: Query, conf: LearnedConfig, seed: int) -> View | None:
     elif (up := vertical(image, K, seed)) is not None:
         pitch, roll = up
         notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
+    elif (up := vertical(image, K, seed, min_inliers=conf.loose_vanishing_min_inliers,
+                         max_error_deg=conf.loose_vanishing_max_error_deg)) is not None:  # fmt: skip
+        pitch, roll = up
+        loose = f"{conf.loose_vanishing_min_inliers}+ segments within {conf.loose_vanishing_max_error_deg:g} deg"
+        notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from a loose vertical vanishing point ({loose})")
     else:
         pitch, roll = conf.pitch_deg, 0.0
         notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")

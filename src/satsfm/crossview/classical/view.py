@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -162,11 +163,12 @@ def ground_m2(prepared: Prepared, conf: ClassicalConfig) -> float:
     return float(mask.sum()) * res * res
 
 
-def vertical(image_bgr: np.ndarray, K: np.ndarray, seed: int) -> tuple[float, float] | None:
-    """Pitch and roll from the vertical vanishing point, when it is found and the camera it gives is
-    upright enough for a ground-level photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``)."""
+def vertical(image_bgr: np.ndarray, K: np.ndarray, seed: int, **search: Any) -> tuple[float, float] | None:
+    """Pitch and roll (deg) from the vertical vanishing point, when it is found (``estimate_vertical``, its
+    defaults or the ``search`` settings given) and the camera it gives is upright enough for a ground-level
+    photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``)."""
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
-    up_cam = estimate_vertical(gray, K, np.random.default_rng(seed))
+    up_cam = estimate_vertical(gray, K, np.random.default_rng(seed), **search)
     if up_cam is None:
         return None
     pitch, roll = pitch_roll_from_up(up_cam)
