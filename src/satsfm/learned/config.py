@@ -210,11 +210,10 @@ class LearnedConfig:
     """Hypotheses are the best placements at least this far apart (half a 70 m cell by default)."""
     loose_vanishing_min_inliers: int = 5
     """Without SfM gravity, an image whose vertical vanishing point is not found (``estimate_vertical``'s
-    defaults: 8 segments within 0.5 deg) looks for it again with this few segments agreeing ...
-    (the classical matcher searches its pitch instead; this backend has no pitch search) ..."""
+    defaults: 8 segments within 0.5 deg) is looked at again, needing only this many segments to agree ..."""
     loose_vanishing_max_error_deg: float = 1.0
-    """... within this angle of it (docs/experiments.md, 2026-12-24 thirteenth); the strict values turn the
-    second look off."""
+    """... within this angle (docs/experiments.md, 2026-12-24 thirteenth; the strict values turn the second
+    look off). The classical matcher searches such an image's pitch instead; this backend has no search."""
     pitch_deg: float = 0.0
     """Pitch assumed for an image with neither SfM gravity nor a vertical vanishing point."""
     unknown_hfov_deg: float = 60.0
