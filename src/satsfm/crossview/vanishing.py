@@ -18,27 +18,33 @@ import cv2
 import numpy as np
 
 
-def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator, *, min_length_px: float = 25.0,
-                      max_tilt_deg: float = 25.0, max_error_deg: float = 0.5, iterations: int = 300,
-                      min_inliers: int = 8) -> np.ndarray | None:  # fmt: skip
-    """The world's up, a unit vector in camera axes (x right, y down, z forward), from the image's
-    near-vertical segments (module docstring), or None when fewer than ``min_inliers`` segments agree on
-    one. Its pitch and roll: ``satsfm.geo.orientation.pitch_roll_from_up``."""
+def vertical_segments(gray: np.ndarray, K: np.ndarray, *, min_length_px: float = 25.0,
+                      max_tilt_deg: float = 25.0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The image's segments of ``min_length_px`` or more within ``max_tilt_deg`` of its vertical: the unit
+    normals of their planes through the camera centre ``(N, 3)`` (camera axes) and their lengths ``(N,)`` px."""
     found = cv2.createLineSegmentDetector().detect(gray)[0]
     if found is None:
-        return None
+        return np.zeros((0, 3)), np.zeros(0)
     segments = found.reshape(-1, 4).astype(float)
     delta = segments[:, 2:] - segments[:, :2]
     length = np.hypot(delta[:, 0], delta[:, 1])
     tilt_deg = np.degrees(np.arctan2(np.abs(delta[:, 0]), np.abs(delta[:, 1])))
     keep = (length >= min_length_px) & (tilt_deg <= max_tilt_deg)
     segments, length = segments[keep], length[keep]
-    if len(segments) < max(min_inliers, 2):
-        return None
     K_inv = np.linalg.inv(K)
     ones = np.ones((len(segments), 1))
     normals = np.cross(np.hstack([segments[:, :2], ones]) @ K_inv.T, np.hstack([segments[:, 2:], ones]) @ K_inv.T)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True), length
+
+
+def vertical_from_segments(normals: np.ndarray, length: np.ndarray, rng: np.random.Generator, *,
+                           max_error_deg: float = 0.5, iterations: int = 300,
+                           min_inliers: int = 8) -> np.ndarray | None:  # fmt: skip
+    """The world's up, a unit vector in camera axes (x right, y down, z forward), that most of the segments'
+    length (``vertical_segments``) agrees with within ``max_error_deg``, or None when fewer than
+    ``min_inliers`` segments agree on one."""
+    if len(normals) < max(min_inliers, 2):
+        return None
     max_sin = np.sin(np.radians(max_error_deg))
     best_score, best_inliers = 0.0, None
     for _ in range(iterations):
@@ -58,3 +64,10 @@ def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator,
     if up[1] > 0:  # camera y points down, so the world's up has a negative y for an upright camera
         up = -up
     return up
+
+
+def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+    """The world's up, a unit vector in camera axes, from the image's near-vertical segments with the default
+    settings (module docstring; ``vertical_segments`` then ``vertical_from_segments``), or None when too few
+    agree on one. Its pitch and roll: ``satsfm.geo.orientation.pitch_roll_from_up``."""
+    return vertical_from_segments(*vertical_segments(gray, K), rng)

@@ -193,14 +193,11 @@ def query_view(query: Query, conf: LearnedConfig, seed: int) -> View | None:
         image, K = undistorted(image, query.intrinsics)
     if query.gravity_pitch_roll_deg is not None:
         pitch, roll = query.gravity_pitch_roll_deg
-    elif (up := vertical(image, K, seed)) is not None:
-        pitch, roll = up
-        notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point")
-    elif (up := vertical(image, K, seed, min_inliers=conf.loose_vanishing_min_inliers,
-                         max_error_deg=conf.loose_vanishing_max_error_deg)) is not None:  # fmt: skip
-        pitch, roll = up
+    elif (up := vertical(image, K, seed, ({}, conf.loose_vanishing_search))) is not None:
+        pitch, roll, search = up
         loose = f"{conf.loose_vanishing_min_inliers}+ segments within {conf.loose_vanishing_max_error_deg:g} deg"
-        notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from a loose vertical vanishing point ({loose})")
+        how = "the vertical vanishing point" if search == 0 else f"a loose vertical vanishing point ({loose})"
+        notes.append(f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from {how}")
     else:
         pitch, roll = conf.pitch_deg, 0.0
         notes.append(f"pitch {pitch:g} deg assumed (no SfM gravity, no vertical vanishing point)")

@@ -209,7 +209,7 @@ class LearnedConfig:
     peak_separation_m: float = 35.0
     """Hypotheses are the best placements at least this far apart (half a 70 m cell by default)."""
     loose_vanishing_min_inliers: int = 5
-    """Without SfM gravity, an image whose vertical vanishing point is not found (``estimate_vertical``'s
+    """Without SfM gravity, an image whose vertical vanishing point is not found (``crossview.vanishing``'s
     defaults: 8 segments within 0.5 deg) is looked at again, needing only this many segments to agree ..."""
     loose_vanishing_max_error_deg: float = 1.0
     """... within this angle (docs/experiments.md, 2026-12-24 thirteenth; the strict values turn the second
@@ -218,6 +218,11 @@ class LearnedConfig:
     """Pitch assumed for an image with neither SfM gravity nor a vertical vanishing point."""
     unknown_hfov_deg: float = 60.0
     """Horizontal field of view assumed for an image without intrinsics."""
+
+    @property
+    def loose_vanishing_search(self) -> dict[str, float]:
+        """The second look's settings of ``crossview.vanishing.vertical_from_segments``."""
+        return {"min_inliers": self.loose_vanishing_min_inliers, "max_error_deg": self.loose_vanishing_max_error_deg}
 
     @property
     def shipped(self) -> bool:

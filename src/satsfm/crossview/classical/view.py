@@ -4,6 +4,7 @@ its ground, its BEVs at the pitches it is tried at), and the cameras it is tried
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +24,7 @@ from satsfm.crossview.bev import (
 )
 from satsfm.crossview.classical.config import ClassicalConfig
 from satsfm.crossview.classical.features import bev_grid, channels, feature_image
-from satsfm.crossview.vanishing import estimate_vertical
+from satsfm.crossview.vanishing import vertical_from_segments, vertical_segments
 from satsfm.geo.orientation import pitch_roll_from_up
 
 MAX_VANISHING_PITCH_DEG = 30.0
@@ -137,7 +138,7 @@ def prepare(query: Query, conf: ClassicalConfig, seed: int) -> Prepared | None:
                 gravity_index = conf.gravity_pitch_offsets_deg.index(0.0)
             how = "SfM gravity"
         elif conf.vanishing_point and (up := vertical(image, K, seed)) is not None:
-            pitch, roll = up
+            pitch, roll, _ = up
             pitches = [pitch + o for o in conf.vanishing_pitch_offsets_deg]
             how = f"pitch {pitch:.1f} deg, roll {roll:.1f} deg from the vertical vanishing point"
         else:
@@ -163,15 +164,18 @@ def ground_m2(prepared: Prepared, conf: ClassicalConfig) -> float:
     return float(mask.sum()) * res * res
 
 
-def vertical(image_bgr: np.ndarray, K: np.ndarray, seed: int, **search: Any) -> tuple[float, float] | None:
-    """Pitch and roll (deg) from the vertical vanishing point, when it is found (``estimate_vertical``, its
-    defaults or the ``search`` settings given) and the camera it gives is upright enough for a ground-level
-    photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``)."""
-    gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
-    up_cam = estimate_vertical(gray, K, np.random.default_rng(seed), **search)
-    if up_cam is None:
-        return None
-    pitch, roll = pitch_roll_from_up(up_cam)
-    if abs(pitch) > MAX_VANISHING_PITCH_DEG or abs(roll) > MAX_VANISHING_ROLL_DEG:
-        return None
-    return pitch, roll
+def vertical(image_bgr: np.ndarray, K: np.ndarray, seed: int,
+             searches: Sequence[Mapping[str, Any]] = ({},)) -> tuple[float, float, int] | None:  # fmt: skip
+    """Pitch and roll (deg) from the vertical vanishing point, by the first of ``searches`` (settings of
+    ``vanishing.vertical_from_segments``, each over the same segments) that finds one giving a camera
+    upright enough for a ground-level photo (``MAX_VANISHING_PITCH_DEG``, ``MAX_VANISHING_ROLL_DEG``), and
+    that search's index; None when none does."""
+    normals, length = vertical_segments(cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY), K)
+    for index, search in enumerate(searches):
+        up_cam = vertical_from_segments(normals, length, np.random.default_rng(seed), **search)
+        if up_cam is None:
+            continue
+        pitch, roll = pitch_roll_from_up(up_cam)
+        if abs(pitch) <= MAX_VANISHING_PITCH_DEG and abs(roll) <= MAX_VANISHING_ROLL_DEG:
+            return pitch, roll, index
+    return None
