@@ -25,12 +25,13 @@ recall@1 and @5 of a cell holding the camera, the share whose best right hypothe
 
 With ``--retrieval RUN --fine FINE`` the learned backend refines each retrieved placement with the fine
 matcher trained in ``FINE``; with ``--score-calibration CAL`` (``satsfm calibrate``) a third row is the
-``ensemble`` of both. Each gives the top-1 within 5 m too. With ``--fine FINE`` alone it measures
-the fine matcher given the right cell (the 70 m cell of the site's tiling whose centre is nearest the
-camera, its bounding box in ENU; every heading searched): the median position and heading error of the
-refined pose and of the dense stage's start, and the share within 1, 2 and 5 m:
+``ensemble`` of both. Each gives the top-1 within 5 m too. With ``--right-cell`` too it measures the fine
+stage given the right cell (the 70 m cell of the site's tiling whose centre is nearest the camera, its
+bounding box in ENU): the retriever's best placement and coarse heading there refined as the learned
+backend refines it; the median position and heading error of the refined pose and of the retriever's
+placement, and the share within 1, 2 and 5 m:
 
-    python benchmarks/heldout.py --fine FINE --only campus degraded-4 --results benchmarks/results/fine.md
+    python benchmarks/heldout.py --retrieval RUN --fine FINE --right-cell --only campus degraded-4
 
 The suite's ``learned`` and ``ensemble`` rows take their models from ``--weights RUN --fine-weights FINE``
 and the ensemble's calibration from ``--score-calibration CAL``:
@@ -60,7 +61,7 @@ from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.site import load_site
-from satsfm.learned.backend import bev_features, embed, feature_enu_m, fine_poses, query_view, weights_of
+from satsfm.learned.backend import LearnedBackend, feature_enu_m, query_view
 from satsfm.learned.config import LearnedConfig
 from satsfm.run import RunConfig, run
 from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
@@ -83,7 +84,7 @@ RETRIEVAL_COLUMNS = {
 FINE_COLUMNS = {
     "scenario": "scenario", "images": "images", "median_m": "median m", "median_deg": "median deg",
     "within_1m": "within 1 m", "within_2m": "within 2 m", "within_5m": "within 5 m",
-    "start_median_m": "dense start median m", "start_median_deg": "dense start median deg",
+    "coarse_median_m": "retriever's placement median m", "coarse_median_deg": "retriever's median deg",
     "s_per_image": "s / image",
 }  # fmt: skip
 
@@ -159,17 +160,19 @@ def retrieval_scenario(scenario: str, step: int, seed: int, work: Path, weights:
     return rows
 
 
-def fine_scenario(scenario: str, step: int, seed: int, work: Path, fine: Path, exif_strip: float) -> dict:
-    """The fine matcher given each image's right cell (every heading searched) on one blind site: its
-    inputs truth-free (the images' EXIF cameras, vertical vanishing points), the cell chosen and the poses
-    scored by the truth."""
+def right_cell_scenario(scenario: str, step: int, seed: int, work: Path, retrieval: Path, fine: Path,
+                        exif_strip: float) -> dict:  # fmt: skip
+    """The fine stage given each image's right cell (the 70 m cell of the site's tiling whose centre is
+    nearest the camera) on one blind site: the retriever's best placement and coarse heading in the cell,
+    refined as the learned backend refines it; its inputs truth-free (the images' EXIF cameras, vertical
+    vanishing points), the cell chosen and the poses scored by the truth."""
     name, truth, blind = scenario_sites(scenario, step, seed, work, exif_strip)
     site = load_site(blind, require_rasters=True)
     area = search_area(site, CrossviewConfig())
-    conf = LearnedConfig(fine_weights=str(fine))
-    trained = weights_of(fine, "fine")
-    network = trained.load(conf)
-    embedded = embed(network, trained, area, conf.device)
+    conf = LearnedConfig(weights=str(retrieval), fine_weights=str(fine))
+    backend = LearnedBackend(1, seed, conf)
+    embedded = backend.satellite(area)
+    backend.satellite(area, "fine")
     east, north = feature_enu_m(embedded.image, embedded.on_raster.shape)
     poses = true_poses(truth, area)
     errors = []
@@ -182,17 +185,22 @@ def fine_scenario(scenario: str, step: int, seed: int, work: Path, fine: Path, e
         corners = area.cell_at(*poses[query.stem][:2]).footprint_enu_m
         (e0, n0), (e1, n1) = corners.min(axis=0), corners.max(axis=0)
         cell = (east >= e0) & (east <= e1) & (north >= n0) & (north <= n1) & embedded.on_raster
-        refined, start, _ = fine_poses(network, embedded, bev_features(network, trained, view, conf.device),
-                                       cell[None, None])  # fmt: skip
-        e, n, heading = poses[query.stem]
-        errors.append([math.dist(refined[0, :2], (e, n)), abs(angle_diff_deg(refined[0, 2], heading)),
-                       math.dist(start[0, :2], (e, n)), abs(angle_diff_deg(start[0, 2], heading))])  # fmt: skip
+        logits = backend.retrieval_logits(view, area)
+        row, col = np.unravel_index(int(np.argmax(np.where(cell, logits.max(axis=0), -np.inf))), cell.shape)
+        heading = float(np.argmax(logits[:, row, col])) * 360.0 / logits.shape[0]
+        coarse = area.hypothesis(float(east[row, col]), float(north[row, col]), heading, 0.0, "learned")
+        pose = backend.refined([coarse], view, area, logits)[0]
+        e, n, true_heading = poses[query.stem]
+        errors.append(
+            [math.dist((h.east_m, h.north_m), (e, n)) for h in (pose, coarse)]
+            + [abs(angle_diff_deg(h.heading_deg, true_heading)) for h in (pose, coarse)]
+        )
     wall_s = time.perf_counter() - t0
     err = np.array(errors)
     return {"scenario": name, "images": len(err), "median_m": float(np.median(err[:, 0])),
-            "median_deg": float(np.median(err[:, 1])), "within_1m": float(np.mean(err[:, 0] <= 1.0)),
+            "median_deg": float(np.median(err[:, 2])), "within_1m": float(np.mean(err[:, 0] <= 1.0)),
             "within_2m": float(np.mean(err[:, 0] <= 2.0)), "within_5m": float(np.mean(err[:, 0] <= 5.0)),
-            "start_median_m": float(np.median(err[:, 2])), "start_median_deg": float(np.median(err[:, 3])),
+            "coarse_median_m": float(np.median(err[:, 1])), "coarse_median_deg": float(np.median(err[:, 3])),
             "s_per_image": wall_s / max(len(err), 1)}  # fmt: skip
 
 
@@ -221,14 +229,18 @@ def main() -> None:
     parser.add_argument("--results", type=Path, help="write the table here (markdown)")
     parser.add_argument("--append", action="store_true", help="append to --results instead of replacing it")
     parser.add_argument("--retrieval", type=Path, metavar="RUN", help="measure the retriever trained in RUN instead")
-    parser.add_argument("--fine", type=Path, metavar="FINE", help="the fine matcher trained in FINE: with "
-                        "--retrieval, refining the retriever's placements; alone, given the right cell")  # fmt: skip
+    parser.add_argument("--fine", type=Path, metavar="FINE", help="with --retrieval: the fine matcher trained in "
+                        "FINE, refining the retriever's placements")  # fmt: skip
+    parser.add_argument("--right-cell", action="store_true", help="with --retrieval and --fine: each image given "
+                        "its right cell instead of the whole area")  # fmt: skip
     parser.add_argument("--score-calibration", type=Path, metavar="CAL", help="the ensemble's calibration (satsfm "
                         "calibrate): with --retrieval, an ensemble row; in the suite: --backend ensemble")  # fmt: skip
     parser.add_argument("--weights", type=Path, metavar="RUN", help="the suite's --backend learned or ensemble: "
                         "the retriever")  # fmt: skip
     parser.add_argument("--fine-weights", type=Path, metavar="FINE", help="... and the fine matcher")
     args = parser.parse_args()
+    if (args.fine or args.right_cell) and not args.retrieval or args.right_cell and not args.fine:
+        parser.error("--fine needs --retrieval, and --right-cell both")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
                            text=True).stdout.strip()  # fmt: skip
@@ -244,11 +256,12 @@ def main() -> None:
             name = scenario if scenario != "degraded" else f"degraded-{step}"
             if args.only and name not in args.only:
                 continue
-            if args.retrieval:
+            if args.right_cell:
+                new_rows = [right_cell_scenario(scenario, step, args.seed, work, args.retrieval, args.fine,
+                                                args.exif_strip)]  # fmt: skip
+            elif args.retrieval:
                 new_rows = retrieval_scenario(scenario, step, args.seed, work, args.retrieval, args.exif_strip,
                                               args.fine, args.score_calibration)  # fmt: skip
-            elif args.fine:
-                new_rows = [fine_scenario(scenario, step, args.seed, work, args.fine, args.exif_strip)]
             else:
                 sites = scenario_sites(scenario, step, args.seed, work, args.exif_strip, args.gps)
                 new_rows = [run_scenario(*sites, work, backend, models) for backend in args.backend]
@@ -257,13 +270,14 @@ def main() -> None:
     kind = "held-out" if args.seed in HELDOUT_SEEDS else "tuning"
     calibrated = f", calibration: {args.score_calibration}" if args.score_calibration else ""
     fine = f", fine: {args.fine}" if args.fine else ""
-    what = (f"Cross-view retrieval (learned: {args.retrieval}{fine}{calibrated})" if args.retrieval
-            else f"The fine matcher ({args.fine}) given the right cell" if args.fine else "Scenario suite")  # fmt: skip
+    what = (f"The fine stage ({args.retrieval}{fine}) given the right cell" if args.right_cell
+            else f"Cross-view retrieval (learned: {args.retrieval}{fine}{calibrated})" if args.retrieval
+            else "Scenario suite")  # fmt: skip
     gps = f", a GPS fix in the EXIF of {100 * args.gps:.0f}% of the images" if args.gps else ""
     header = (f"{what}, {kind} seed {args.seed}, truth-free (reference/ and site.json "
               f"withheld), EXIF stripped from {100 * args.exif_strip:.0f}% of the images{gps}; commit {commit}"
               f"{' with uncommitted changes' if dirty else ''}, {time.strftime('%Y-%m-%d')}.")  # fmt: skip
-    columns = RETRIEVAL_COLUMNS if args.retrieval else FINE_COLUMNS if args.fine else COLUMNS
+    columns = FINE_COLUMNS if args.right_cell else RETRIEVAL_COLUMNS if args.retrieval else COLUMNS
     text = header + "\n\n" + table(rows, columns) + "\n"
     print(text)
     if args.results:

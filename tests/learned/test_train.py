@@ -150,7 +150,7 @@ def test_each_loader_refuses_the_other_model(trained, trained_fine):
 
 def test_the_learned_backend_refines_each_retrieved_placement_near_it(trained, trained_fine, campus_walk, tmp_path):
     """With a fine matcher, the hypotheses are the retrieved placements refined: each within the fine
-    window (17.5 m) of one retrieved placement and 45 deg of its heading, ranked by the two logits summed."""
+    window (4 m) of one retrieved placement and 45 deg of its heading, ranked by their score."""
     learned = LearnedConfig(weights=str(trained))
     retrieved = crossview_run(campus_walk, tmp_path / "retrieved", dataclasses.replace(CrossviewConfig(),
                               backend="learned", top_k=3, learned=learned))  # fmt: skip
@@ -162,7 +162,7 @@ def test_the_learned_backend_refines_each_retrieved_placement_near_it(trained, t
         scores = [h.score for h in image.hypotheses]
         assert scores == sorted(scores, reverse=True)
         for h in image.hypotheses:
-            assert any(math.dist((h.east_m, h.north_m), (r.east_m, r.north_m)) <= 17.5 + 1e-6
+            assert any(math.dist((h.east_m, h.north_m), (r.east_m, r.north_m)) <= 4.0 + 1e-6
                        and abs((h.heading_deg - r.heading_deg + 180.0) % 360.0 - 180.0) <= 45.0 + 1e-6
                        for r in retrieved.images[stem].hypotheses)  # fmt: skip
 

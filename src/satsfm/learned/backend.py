@@ -1,8 +1,9 @@
 """The ``learned`` cross-view backend: the trained dense retriever (``satsfm.learned.model``) over the whole
 search area, its best placements at least ``peak_separation_m`` apart; with a trained fine matcher
 (``fine_weights``, ``satsfm.learned.fine``) each refined within ``fine_window_m`` and ``fine_heading_window_deg``
-of it. The hypotheses: those poses, scored by the retriever's logit plus the fine matcher's; without a
-fine matcher the retriever's placements, coarse headings and logits, flagged ``retrieval only``.
+of it, from the start where the fine matcher's dense logit plus ``fine_retrieval_weight`` times the
+retriever's is highest. The hypotheses: those poses, scored by that sum at their start; without a fine
+matcher the retriever's placements, coarse headings and logits, flagged ``retrieval only``.
 
 The satellite's features and their spectra are computed once per site (before the images are sent to an
 executor), the features kept in the area's cache folder (``OUT/crossview/satellite/``) for later runs and
@@ -225,15 +226,35 @@ def feature_enu_m(image: EnuImage, shape: tuple[int, int]) -> tuple[np.ndarray, 
     return east, north
 
 
-def fine_poses(fine: Any, embedded: Embedded, features: Any,
-               allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def logits_on(logits: np.ndarray, source: Embedded, target: Embedded, headings: int) -> np.ndarray:
+    """A model's logits ``(h, H, W)`` on ``source``'s feature grid, at another model's ``headings`` (360 /
+    ``headings`` apart; linear between the nearest two of the ``h``, around the circle) and feature pixels
+    (``target``'s grid: each its nearest on ``source``'s), ``(headings, H', W')``."""
+    coarse = logits.shape[0]
+    at = np.arange(headings) * coarse / headings
+    below = np.floor(at).astype(int)
+    after = (at - below)[:, None, None]
+    turned = (1.0 - after) * logits[below % coarse] + after * logits[(below + 1) % coarse]
+    east, north = feature_enu_m(target.image, target.on_raster.shape)
+    image = source.image  # feature pixel j's centre is image pixel 4 j + 1.5
+    cols = np.rint(((east - image.east_min_m) / image.resolution_m - 2.0) / 4.0).astype(int)
+    rows = np.rint(((image.north_max_m - north) / image.resolution_m - 2.0) / 4.0).astype(int)
+    height, width = logits.shape[1:]
+    return turned[:, rows.clip(0, height - 1), cols.clip(0, width - 1)]
+
+
+def fine_poses(fine: Any, embedded: Embedded, features: Any, allowed: np.ndarray,
+               prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The fine matcher's poses for BEV features ``(1, D + 1, h, w)``, one per search window ``allowed``
-    ``(N, headings, H, W)`` (bool): the refined poses and their starts (the dense best in the window), east,
-    north and heading (m, m, deg) ``(N, 3)`` each, and the dense logit of each start ``(N,)``."""
+    ``(N, headings, H, W)`` (bool), each started at the best there of its dense logits plus ``prior``
+    ``(headings, H, W)`` (none: zero): the refined poses and their starts, east, north and heading (m, m,
+    deg) ``(N, 3)`` each, and that sum at each start ``(N,)``."""
     import torch
 
     with torch.no_grad():
         logits = fine.dense_logits(features, embedded.spectra)
+        if prior is not None:
+            logits = logits + torch.from_numpy(prior).to(logits)[None]
         start, best, pose = fine.match(logits, torch.from_numpy(allowed).to(logits.device), features,
                                        embedded.features)  # fmt: skip
 
@@ -289,23 +310,28 @@ class LearnedBackend:
         return localize_each(self, queries, area, store, executor)
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
-        import torch
-
         view = query_view(query, self.conf, self.seed)
         if view is None:
             return unreadable(query.stem, area)
+        logits = self.retrieval_logits(view, area)
+        hyps, confidence = self._placements(logits, self.satellite(area), area)
+        notes = list(view.notes)
+        if "fine" in self.trained:
+            hyps = self.refined(hyps, view, area, logits)
+        else:
+            notes.insert(0, "retrieval only (no fine matcher)")
+        return ImageHypotheses(query.stem, tuple(hyps), view.pitch_deg, "; ".join(notes), confidence)
+
+    def retrieval_logits(self, view: View, area: SearchArea) -> np.ndarray:
+        """The retriever's logit of every placement and heading of the view on the area's satellite
+        ``(headings, H, W)`` (its feature grid, ``feature_enu_m``)."""
+        import torch
+
         retriever, embedded = self.network(), self.satellite(area)
         features = bev_features(retriever, self.trained["retrieval"], view, self.conf.device)
         with torch.no_grad():
             templates, counts = retriever.heading_templates(features)
-            logits = retriever.scores(embedded.spectra, templates, counts)[0].cpu().numpy()
-        hyps, confidence = self._placements(logits, embedded, area)
-        notes = list(view.notes)
-        if "fine" in self.trained:
-            hyps = self._refined(hyps, view, area)
-        else:
-            notes.insert(0, "retrieval only (no fine matcher)")
-        return ImageHypotheses(query.stem, tuple(hyps), view.pitch_deg, "; ".join(notes), confidence)
+            return retriever.scores(embedded.spectra, templates, counts)[0].cpu().numpy()
 
     def _placements(self, logits: np.ndarray, embedded: Embedded, area: SearchArea) -> tuple[list[Hypothesis], float]:
         """The best placements ``peak_separation_m`` apart of logits ``(headings, H, W)``, over the feature
@@ -331,13 +357,16 @@ class LearnedBackend:
             free &= ~near
         return hyps, confidence
 
-    def _refined(self, hyps: list[Hypothesis], view: View, area: SearchArea) -> list[Hypothesis]:
-        """Each retrieved placement refined by the fine matcher within ``fine_window_m`` and
-        ``fine_heading_window_deg`` of it (its dense best there, where the refinement would leave the window),
-        scored by the retriever's logit plus the fine matcher's, best first."""
+    def refined(self, hyps: Sequence[Hypothesis], view: View, area: SearchArea,
+                logits: np.ndarray) -> list[Hypothesis]:  # fmt: skip
+        """Placements refined by the fine matcher, each within ``fine_window_m`` and ``fine_heading_window_deg``
+        of it, from the start where its dense logit plus ``fine_retrieval_weight`` times the retriever's
+        ``logits`` (``(headings, H, W)``, on the retriever's grid) is highest (that start itself, where the
+        refinement would leave the window), scored by that sum at the start, best first."""
         fine, embedded = self.network("fine"), self.satellite(area, "fine")
         features = bev_features(fine, self.trained["fine"], view, self.conf.device)
         headings = self.trained["fine"].model.headings
+        prior = self.conf.fine_retrieval_weight * logits_on(logits, self.satellite(area), embedded, headings)
         east, north = feature_enu_m(embedded.image, embedded.on_raster.shape)
         heading_deg = np.arange(headings) * 360.0 / headings
         allowed = np.zeros((len(hyps), headings, *embedded.on_raster.shape), bool)
@@ -345,13 +374,13 @@ class LearnedBackend:
             near = (np.hypot(east - h.east_m, north - h.north_m) <= self.conf.fine_window_m) & embedded.on_raster
             turn = np.abs(angle_diff_deg(heading_deg, h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
             allowed[k] = near[None] & turn[:, None, None]
-        poses, starts, logits = fine_poses(fine, embedded, features, allowed)
+        poses, starts, scores = fine_poses(fine, embedded, features, allowed, prior.astype(np.float32))
         refined = []
-        for pose, start, logit, h in zip(poses, starts, logits, hyps, strict=True):
+        for pose, start, score, h in zip(poses, starts, scores, hyps, strict=True):
             inside = (
                 math.dist(pose[:2], (h.east_m, h.north_m)) <= self.conf.fine_window_m
                 and abs(angle_diff_deg(pose[2], h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
             )
             e, n, t = pose if inside else start  # a refinement that left its window is not trusted
-            refined.append(area.hypothesis(float(e), float(n), float(t), h.score + float(logit), NAME))
+            refined.append(area.hypothesis(float(e), float(n), float(t), float(score), NAME))
         return sorted(refined, key=lambda h: -h.score)

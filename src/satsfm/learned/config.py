@@ -198,10 +198,14 @@ class LearnedConfig:
     fine_weights: str | None = None
     """The fine matcher's (``satsfm train fine --out RUN``): each retrieved placement refined near it; none:
     the one satsfm ships where ``weights`` is none too, else no fine stage (the hypotheses retrieval only)."""
-    fine_window_m: float = 17.5
+    fine_window_m: float = 4.0
     """The fine matcher searches this far from a retrieved placement ..."""
     fine_heading_window_deg: float = 45.0
-    """... and this far from its coarse heading."""
+    """... and this far from its coarse heading ..."""
+    fine_retrieval_weight: float = 2.0
+    """... starting where its dense logit plus this many times the retriever's is highest (the retriever's at
+    the fine matcher's headings, interpolated), which scores the hypothesis too (docs/experiments.md,
+    2026-12-25)."""
     device: str = "cpu"
     """``cpu`` or ``cuda``."""
     threads: int = 1
