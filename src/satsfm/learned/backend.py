@@ -233,7 +233,7 @@ def logits_on(logits: np.ndarray, source: Embedded, target: Embedded, headings: 
     coarse = logits.shape[0]
     at = np.arange(headings) * coarse / headings
     below = np.floor(at).astype(int)
-    after = (at - below)[:, None, None]
+    after = (at - below).astype(logits.dtype)[:, None, None]
     turned = (1.0 - after) * logits[below % coarse] + after * logits[(below + 1) % coarse]
     east, north = feature_enu_m(target.image, target.on_raster.shape)
     image = source.image  # feature pixel j's centre is image pixel 4 j + 1.5
@@ -244,17 +244,16 @@ def logits_on(logits: np.ndarray, source: Embedded, target: Embedded, headings: 
 
 
 def fine_poses(fine: Any, embedded: Embedded, features: Any, allowed: np.ndarray,
-               prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+               prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The fine matcher's poses for BEV features ``(1, D + 1, h, w)``, one per search window ``allowed``
     ``(N, headings, H, W)`` (bool), each started at the best there of its dense logits plus ``prior``
-    ``(headings, H, W)`` (none: zero): the refined poses and their starts, east, north and heading (m, m,
+    ``(headings, H, W)``: the refined poses and their starts, east, north and heading (m, m,
     deg) ``(N, 3)`` each, and that sum at each start ``(N,)``."""
     import torch
 
     with torch.no_grad():
-        logits = fine.dense_logits(features, embedded.spectra)
-        if prior is not None:
-            logits = logits + torch.from_numpy(prior).to(logits)[None]
+        dense = fine.dense_logits(features, embedded.spectra)
+        logits = dense + torch.from_numpy(prior).to(dense)[None]
         start, best, pose = fine.match(logits, torch.from_numpy(allowed).to(logits.device), features,
                                        embedded.features)  # fmt: skip
 
@@ -374,7 +373,7 @@ class LearnedBackend:
             near = (np.hypot(east - h.east_m, north - h.north_m) <= self.conf.fine_window_m) & embedded.on_raster
             turn = np.abs(angle_diff_deg(heading_deg, h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
             allowed[k] = near[None] & turn[:, None, None]
-        poses, starts, scores = fine_poses(fine, embedded, features, allowed, prior.astype(np.float32))
+        poses, starts, scores = fine_poses(fine, embedded, features, allowed, prior)
         refined = []
         for pose, start, score, h in zip(poses, starts, scores, hyps, strict=True):
             inside = (
