@@ -61,7 +61,7 @@ from satsfm.evaluation.summaries import evaluate
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu
 from satsfm.io.site import load_site
-from satsfm.learned.backend import LearnedBackend, feature_enu_m, query_view
+from satsfm.learned.backend import LearnedBackend, feature_enu_m, placements, query_view
 from satsfm.learned.config import LearnedConfig
 from satsfm.run import RunConfig, run
 from satsfm.synthetic.config import HELDOUT_SEEDS, SynthConfig
@@ -186,9 +186,8 @@ def right_cell_scenario(scenario: str, step: int, seed: int, work: Path, retriev
         (e0, n0), (e1, n1) = corners.min(axis=0), corners.max(axis=0)
         cell = (east >= e0) & (east <= e1) & (north >= n0) & (north <= n1) & embedded.on_raster
         logits = backend.retrieval_logits(view, area)
-        row, col = np.unravel_index(int(np.argmax(np.where(cell, logits.max(axis=0), -np.inf))), cell.shape)
-        heading = float(np.argmax(logits[:, row, col])) * 360.0 / logits.shape[0]
-        coarse = area.hypothesis(float(east[row, col]), float(north[row, col]), heading, 0.0, "learned")
+        (placed,), _ = placements(logits, dataclasses.replace(embedded, on_raster=cell), 1, conf)
+        coarse = area.hypothesis(*placed, "learned")
         pose = backend.refined([coarse], view, area, logits)[0]
         e, n, true_heading = poses[query.stem]
         errors.append(

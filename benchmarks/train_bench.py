@@ -5,7 +5,7 @@ image on one core, and the process's peak memory). Writes the table to ``--resul
 
 Run by hand (not a test), on a machine otherwise idle:
 
-    python benchmarks/train_bench.py [--out DIR] [--campus 100-109] [--degraded 108-117] [--model fine]
+    python benchmarks/train_bench.py [--out DIR] [--campus 100-109] [--degraded 108-117] [--epochs N] [--model fine]
                                      [--results benchmarks/results/train.md]
 
 The trained run stays in ``DIR/run`` for ``benchmarks/heldout.py --retrieval DIR/run``. ``--model fine``
@@ -89,6 +89,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("train-bench"))
     parser.add_argument("--campus", default="100-109", help="campus seeds (training seeds: not tuning, not held out)")
     parser.add_argument("--degraded", default="108-117", help="degraded --step 4 seeds")
+    parser.add_argument("--epochs", type=int, help="passes over the training images (default: the preset's)")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--model", choices=("retrieval", "fine"), default="retrieval", help="which model to train")
     parser.add_argument("--fine", type=Path, help="with --inference-only: refine with the fine matcher trained here")
@@ -118,8 +119,9 @@ def main() -> None:
                              "--out", str(sites / f"{scenario}-{seed}")])  # fmt: skip
     data_s = timed(commands, parallel=2)
     run_dir = args.out / ("run" if args.model == "retrieval" else "fine")
+    epochs = [] if args.epochs is None else ["--epochs", str(args.epochs)]
     train_s = timed([[*SATSFM, "train", args.model, "--sites", str(sites), "--out", str(run_dir),
-                      "--preset", "cpu-tiny"]])  # fmt: skip
+                      "--preset", "cpu-tiny", *epochs]])  # fmt: skip
     with (run_dir / "metrics.csv").open() as f:
         last = list(csv.DictReader(f))[-1]
     crop_m = json.loads((run_dir / "config.json").read_text())["train"]["crop_m"]

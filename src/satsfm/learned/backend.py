@@ -1,9 +1,10 @@
 """The ``learned`` cross-view backend: the trained dense retriever (``satsfm.learned.model``) over the whole
-search area, its best placements at least ``peak_separation_m`` apart; with a trained fine matcher
-(``fine_weights``, ``satsfm.learned.fine``) each refined within ``fine_window_m`` and ``fine_heading_window_deg``
-of it, from the start where the fine matcher's dense logit plus ``fine_retrieval_weight`` times the
-retriever's is highest. The hypotheses: those poses, scored by that sum at their start; without a fine
-matcher the retriever's placements, coarse headings and logits, flagged ``retrieval only``.
+search area, its best placements at least ``peak_separation_m`` apart, each worth the retriever's
+probability within ``placement_radius_m`` of it; with a trained fine matcher (``fine_weights``,
+``satsfm.learned.fine``) each refined within ``fine_window_m`` and ``fine_heading_window_deg`` of it, from the
+start where the fine matcher's dense logit plus ``fine_retrieval_weight`` times the retriever's is highest.
+The hypotheses: those poses in the placements' order, scored by the log of that probability; without a fine
+matcher the retriever's placements and coarse headings, flagged ``retrieval only``.
 
 The satellite's features and their spectra are computed once per site (before the images are sent to an
 executor), the features kept in the area's cache folder (``OUT/crossview/satellite/``) for later runs and
@@ -243,26 +244,60 @@ def logits_on(logits: np.ndarray, source: Embedded, target: Embedded, headings: 
     return turned[:, rows.clip(0, height - 1), cols.clip(0, width - 1)]
 
 
+def placements(logits: np.ndarray, embedded: Embedded, count: int,
+               conf: LearnedConfig) -> tuple[list[tuple[float, float, float, float]], float]:  # fmt: skip
+    """The best ``count`` placements ``peak_separation_m`` apart of a retriever's logits ``(headings, H, W)``
+    on ``embedded``'s feature grid, over its pixels on a raster, by their worth (the log of the probability
+    within ``placement_radius_m``: the softmax over the raster's placements, headings summed), each at the
+    highest logit within that radius of where its worth is: east, north (m), the heading there (deg) and the
+    worth, best first; and the confidence of the first: the probability of the placements within
+    ``peak_separation_m`` of it."""
+    headings, on_raster = logits.shape[0], embedded.on_raster
+    best, best_heading = logits.max(axis=0), logits.argmax(axis=0)
+    log_sum = best + np.log(np.exp(logits - best).sum(axis=0))
+    probability = np.where(on_raster, np.exp(log_sum - log_sum[on_raster].max()), 0.0)
+    probability /= probability.sum()
+    east, north = feature_enu_m(embedded.image, best.shape)
+    radius_px = conf.placement_radius_m / (4 * embedded.image.resolution_m)
+    offsets = np.arange(-math.floor(radius_px), math.floor(radius_px) + 1)
+    disc = (np.hypot(*np.meshgrid(offsets, offsets)) <= radius_px).astype(np.float32)
+    mass = cv2.filter2D(probability.astype(np.float32), -1, disc, borderType=cv2.BORDER_CONSTANT)
+    worth = np.where(on_raster, np.log(np.maximum(mass, np.finfo(np.float32).tiny)), -np.inf)
+    free = on_raster.copy()
+    found: list[tuple[float, float, float, float]] = []
+    confidence = 0.0
+    while len(found) < count and free.any():
+        i, j = np.unravel_index(int(np.argmax(np.where(free, worth, -np.inf))), best.shape)
+        about = free & (np.hypot(east - east[i, j], north - north[i, j]) <= conf.placement_radius_m)
+        k, m = np.unravel_index(int(np.argmax(np.where(about, best, -np.inf))), best.shape)
+        near = np.hypot(east - east[k, m], north - north[k, m]) < conf.peak_separation_m
+        if not found:
+            confidence = float(probability[near].sum())
+        found.append((float(east[k, m]), float(north[k, m]), float(best_heading[k, m]) * 360.0 / headings,
+                      float(worth[i, j])))  # fmt: skip
+        free &= ~near
+    return found, confidence
+
+
 def fine_poses(fine: Any, embedded: Embedded, features: Any, allowed: np.ndarray,
-               prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+               prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The fine matcher's poses for BEV features ``(1, D + 1, h, w)``, one per search window ``allowed``
     ``(N, headings, H, W)`` (bool), each started at the best there of its dense logits plus ``prior``
-    ``(headings, H, W)``: the refined poses and their starts, east, north and heading (m, m,
-    deg) ``(N, 3)`` each, and that sum at each start ``(N,)``."""
+    ``(headings, H, W)``: the refined poses and their starts, east, north and heading (m, m, deg) ``(N, 3)``
+    each."""
     import torch
 
     with torch.no_grad():
         dense = fine.dense_logits(features, embedded.spectra)
         logits = dense + torch.from_numpy(prior).to(dense)[None]
-        start, best, pose = fine.match(logits, torch.from_numpy(allowed).to(logits.device), features,
-                                       embedded.features)  # fmt: skip
+        start, pose = fine.match(logits, torch.from_numpy(allowed).to(logits.device), features, embedded.features)
 
     def enu(poses: Any) -> np.ndarray:
         poses = poses.cpu().numpy()
         at = [embedded.image.enu_from_px(4 * col + 1.5, 4 * row + 1.5) for col, row in poses[:, :2]]
         return np.column_stack([np.array(at).reshape(-1, 2), poses[:, 2] % 360.0])
 
-    return enu(pose), enu(start), best.cpu().numpy()
+    return enu(pose), enu(start)
 
 
 class LearnedBackend:
@@ -313,7 +348,8 @@ class LearnedBackend:
         if view is None:
             return unreadable(query.stem, area)
         logits = self.retrieval_logits(view, area)
-        hyps, confidence = self._placements(logits, self.satellite(area), area)
+        found, confidence = placements(logits, self.satellite(area), self.top_k, self.conf)
+        hyps = [area.hypothesis(e, n, t, worth, NAME) for e, n, t, worth in found]
         notes = list(view.notes)
         if "fine" in self.trained:
             hyps = self.refined(hyps, view, area, logits)
@@ -332,36 +368,12 @@ class LearnedBackend:
             templates, counts = retriever.heading_templates(features)
             return retriever.scores(embedded.spectra, templates, counts)[0].cpu().numpy()
 
-    def _placements(self, logits: np.ndarray, embedded: Embedded, area: SearchArea) -> tuple[list[Hypothesis], float]:
-        """The best placements ``peak_separation_m`` apart of logits ``(headings, H, W)``, over the feature
-        pixels on a raster, and the confidence of the first: the softmax probability of the placements
-        within ``peak_separation_m`` of it."""
-        headings, on_raster = logits.shape[0], embedded.on_raster
-        best, best_heading = logits.max(axis=0), logits.argmax(axis=0)
-        # each placement's probability, its headings summed, of the softmax over the placements on the raster
-        log_sum = best + np.log(np.exp(logits - best).sum(axis=0))
-        probability = np.where(on_raster, np.exp(log_sum - log_sum[on_raster].max()), 0.0)
-        probability /= probability.sum()
-        east, north = feature_enu_m(embedded.image, best.shape)
-        free = on_raster.copy()
-        hyps: list[Hypothesis] = []
-        confidence = 0.0
-        while len(hyps) < self.top_k and free.any():
-            i, j = np.unravel_index(int(np.argmax(np.where(free, best, -np.inf))), best.shape)
-            near = np.hypot(east - east[i, j], north - north[i, j]) < self.conf.peak_separation_m
-            if not hyps:
-                confidence = float(probability[near].sum())
-            hyps.append(area.hypothesis(float(east[i, j]), float(north[i, j]), float(best_heading[i, j]) * 360.0 /
-                                        headings, float(best[i, j]), NAME))  # fmt: skip
-            free &= ~near
-        return hyps, confidence
-
     def refined(self, hyps: Sequence[Hypothesis], view: View, area: SearchArea,
                 logits: np.ndarray) -> list[Hypothesis]:  # fmt: skip
         """Placements refined by the fine matcher, each within ``fine_window_m`` and ``fine_heading_window_deg``
         of it, from the start where its dense logit plus ``fine_retrieval_weight`` times the retriever's
         ``logits`` (``(headings, H, W)``, on the retriever's grid) is highest (that start itself, where the
-        refinement would leave the window), scored by that sum at the start, best first."""
+        refinement would leave the window); each keeps its placement's score, in their order."""
         fine, embedded = self.network("fine"), self.satellite(area, "fine")
         features = bev_features(fine, self.trained["fine"], view, self.conf.device)
         headings = self.trained["fine"].model.headings
@@ -373,13 +385,13 @@ class LearnedBackend:
             near = (np.hypot(east - h.east_m, north - h.north_m) <= self.conf.fine_window_m) & embedded.on_raster
             turn = np.abs(angle_diff_deg(heading_deg, h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
             allowed[k] = near[None] & turn[:, None, None]
-        poses, starts, scores = fine_poses(fine, embedded, features, allowed, prior)
+        poses, starts = fine_poses(fine, embedded, features, allowed, prior)
         refined = []
-        for pose, start, score, h in zip(poses, starts, scores, hyps, strict=True):
+        for pose, start, h in zip(poses, starts, hyps, strict=True):
             inside = (
                 math.dist(pose[:2], (h.east_m, h.north_m)) <= self.conf.fine_window_m
                 and abs(angle_diff_deg(pose[2], h.heading_deg or 0.0)) <= self.conf.fine_heading_window_deg
             )
             e, n, t = pose if inside else start  # a refinement that left its window is not trusted
-            refined.append(area.hypothesis(float(e), float(n), float(t), float(score), NAME))
-        return sorted(refined, key=lambda h: -h.score)
+            refined.append(area.hypothesis(float(e), float(n), float(t), h.score, NAME))
+        return refined

@@ -204,14 +204,16 @@ class LearnedConfig:
     """... and this far from its coarse heading ..."""
     fine_retrieval_weight: float = 2.0
     """... starting where its dense logit plus this many times the retriever's is highest (the retriever's at
-    the fine matcher's headings, interpolated), which scores the hypothesis too (docs/experiments.md,
-    2026-12-25)."""
+    the fine matcher's headings, interpolated; docs/experiments.md, 2026-12-25)."""
     device: str = "cpu"
     """``cpu`` or ``cuda``."""
     threads: int = 1
     """CPU threads of torch per process."""
     peak_separation_m: float = 35.0
-    """Hypotheses are the best placements at least this far apart (half a 70 m cell by default)."""
+    """Hypotheses are the best placements at least this far apart (half a 70 m cell by default) ..."""
+    placement_radius_m: float = 4.0
+    """... a placement's worth the retriever's probability (its softmax over the area, headings summed) within
+    this radius of it, which ranks and scores the hypotheses (docs/experiments.md, 2026-12-25 fifteenth)."""
     loose_vanishing_min_inliers: int = 5
     """Without SfM gravity, an image whose vertical vanishing point is not found (``crossview.vanishing``'s
     defaults: 8 segments within 0.5 deg) is looked at again, needing only this many segments to agree ..."""

@@ -142,21 +142,20 @@ class FineMatcher(nn.Module):
 
     @torch.no_grad()
     def match(self, logits: torch.Tensor, allowed: torch.Tensor, bev_features: torch.Tensor,
-              satellite: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+              satellite: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
         """Inference: the best of dense ``logits`` where ``allowed`` (bool, both broadcast to ``(B,
-        headings, H, W)``) as the start pose ``(B, 3)``, its logit ``(B,)``, and the pose refined against
-        satellite features (``(B or 1, D, H, W)``) ``(B, 3)``."""
+        headings, H, W)``) as the start pose ``(B, 3)``, and the pose refined against satellite features
+        (``(B or 1, D, H, W)``) ``(B, 3)``."""
         masked = torch.broadcast_to(logits, torch.broadcast_shapes(logits.shape, allowed.shape))
         masked = masked.masked_fill(~allowed, float("-inf"))
         heading, row, col = best_placement(masked)
         batch = masked.shape[0]
-        best = masked.reshape(batch, -1).max(dim=1).values
         start = torch.stack([torch.as_tensor(col), torch.as_tensor(row),
                              torch.as_tensor(heading) * (360.0 / logits.shape[1])], -1)  # fmt: skip
         start = start.to(satellite.dtype).to(satellite.device)
         bev_features = bev_features.expand(batch, -1, -1, -1)
         satellite = satellite.expand(batch, -1, -1, -1)
-        return start, best, self.refine(bev_features, satellite, start)[-1]
+        return start, self.refine(bev_features, satellite, start)[-1]
 
 
 def refine_loss(trajectory: list[torch.Tensor], col: torch.Tensor, row: torch.Tensor, heading_deg: torch.Tensor,

@@ -250,7 +250,7 @@ def _refined_errors(
     spectra = SatelliteSpectra.of(features, template_radius(conf.model))
     allowed = F.avg_pool2d(batch["satellite_valid"][:, None].float(), 4) > 0.5
     logits = model.dense_logits(bev_features, spectra)
-    _, _, pose = model.match(logits, allowed, bev_features, features)
+    _, pose = model.match(logits, allowed, bev_features, features)
     truth = torch.stack([batch["col_feature"], batch["row_feature"], batch["heading_deg"]], -1)
     error = (pose - truth).cpu().numpy()
     metres = np.hypot(error[:, 0], error[:, 1]) * conf.model.feature_resolution_m
