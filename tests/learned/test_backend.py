@@ -5,6 +5,7 @@ pixels."""
 import numpy as np
 import pytest
 
+from satsfm.errors import SatsfmError
 from satsfm.learned.backend import Embedded, feature_enu_m, logits_on, placements
 from satsfm.learned.config import LearnedConfig
 from satsfm.learned.data import EnuImage
@@ -62,3 +63,5 @@ def test_a_placement_is_worth_the_probability_about_it_not_its_sharpest_peak():
     sharp, _ = placements(logits, grid, 2, LearnedConfig(peak_separation_m=10.0, placement_radius_m=0.0))
     assert sharp[0][:3] == (east[4, 4], north[4, 4], 67.5)  # by its own pixel alone the peak comes first
     assert east[0, 12] <= sharp[1][0] <= east[0, 14] and north[14, 0] <= sharp[1][1] <= north[12, 0]
+    with pytest.raises(SatsfmError, match="placement-radius-m"):
+        LearnedConfig(placement_radius_m=-1.0)

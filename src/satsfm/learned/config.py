@@ -225,6 +225,10 @@ class LearnedConfig:
     unknown_hfov_deg: float = 60.0
     """Horizontal field of view assumed for an image without intrinsics."""
 
+    def __post_init__(self) -> None:
+        if not (self.peak_separation_m > 0 and self.placement_radius_m >= 0):
+            raise SatsfmError("learned.peak-separation-m must be > 0 and learned.placement-radius-m >= 0")
+
     @property
     def loose_vanishing_search(self) -> dict[str, float]:
         """The second look's settings of ``crossview.vanishing.vertical_from_segments``."""
