@@ -5,7 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from satsfm.crossview.calibration import Calibration, fit_score_map, read_calibration, write_calibration
+from satsfm.crossview.calibration import (
+    OWN_GRAVITY,
+    SFM_GRAVITY,
+    Calibration,
+    condition_of,
+    fit_score_map,
+    read_calibration,
+    write_calibration,
+)
 from satsfm.errors import SatsfmError
 
 
@@ -37,14 +45,19 @@ def test_scores_that_do_not_rank_the_right_first_give_one_flat_probability():
 
 
 def test_a_calibration_file_round_trips_and_a_foreign_one_is_refused(tmp_path):
-    maps = {name: fit_score_map(*_labelled(300, seed)) for seed, name in enumerate(("classical", "learned"))}
+    maps = {condition: {name: fit_score_map(*_labelled(300, 2 * k + seed)) for seed, name in enumerate(("classical",
+            "learned"))} for k, condition in enumerate((OWN_GRAVITY, SFM_GRAVITY))}  # fmt: skip
     calibration = Calibration(maps, {"classical": {"top_k": 5}, "learned": {"top_k": 5}}, ("campus-120",))
     back = read_calibration(write_calibration(tmp_path / "cal" / "calibration.json", calibration).parent)
     assert back == calibration
-    assert back.probability("learned", 0.5) == pytest.approx(float(maps["learned"].probability(0.5)))
-    with pytest.raises(SatsfmError, match="no map for backend 'simulated'"):
-        back.probability("simulated", 0.0)
-    (tmp_path / "other.json").write_text(json.dumps({"version": 1, "images": {}}))
+    for condition in (OWN_GRAVITY, SFM_GRAVITY):
+        expected = float(maps[condition]["learned"].probability(0.5))
+        assert back.probability("learned", 0.5, condition) == pytest.approx(expected)
+    assert back.probability("learned", 0.5, OWN_GRAVITY) != back.probability("learned", 0.5, SFM_GRAVITY)
+    assert condition_of(None) == OWN_GRAVITY and condition_of((-6.0, 0.5)) == SFM_GRAVITY
+    with pytest.raises(SatsfmError, match="no sfm-gravity map for backend 'simulated'"):
+        back.probability("simulated", 0.0, SFM_GRAVITY)
+    (tmp_path / "other.json").write_text(json.dumps({"version": 2, "images": {}}))
     with pytest.raises(SatsfmError, match="not a satsfm score calibration"):
         read_calibration(tmp_path / "other.json")
     with pytest.raises(SatsfmError, match="not found"):

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from satsfm.cli import main
-from satsfm.crossview.calibration import read_calibration
+from satsfm.crossview.calibration import OWN_GRAVITY, SFM_GRAVITY, read_calibration
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.hypotheses import read_hypotheses
 from satsfm.crossview.pipeline import run as crossview_run
@@ -22,6 +22,7 @@ from satsfm.learned.backend import weights_of
 from satsfm.learned.config import LearnedConfig, TrainConfig
 from satsfm.learned.train import train
 from satsfm.settings import to_toml
+from satsfm.sfm.submodel import gravity_by_submodel
 
 TINY = dataclasses.replace(TrainConfig(), epochs=1, batch_size=2, max_images_per_site=4, crop_m=48.0,
                            crop_jitter_m=8.0, model=dataclasses.replace(TrainConfig().model, feature_dim=8,
@@ -168,31 +169,44 @@ def test_the_learned_backend_refines_each_retrieved_placement_near_it(trained, t
 
 
 def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
-    trained, trained_fine, campus_walk, one_camera_walk, tmp_path, capsys
+    trained, trained_fine, campus_walk, one_camera_walk, walk_run, tmp_path, capsys
 ):
-    """Calibrated on one site (its truth the labels), the ensemble on another ranks each image's
-    hypotheses of both backends by the probability its backend's map gives its score; a calibration of
+    """Calibrated on one site (its truth the labels), matched by itself and after its SfM, the ensemble on
+    another ranks each image's hypotheses of both backends by the probability its backend's map of the
+    image's condition gives its score (SfM's gravity for the images SfM registered); a calibration of
     other settings, or none, is refused in one line."""
     models = ["--weights", str(trained), "--fine-weights", str(trained_fine), "--top-k", "2"]
     cal = tmp_path / "cal"
     assert main(["calibrate", "--sites", str(one_camera_walk), "--out", str(cal), *models]) == 0
     calibration = read_calibration(cal)
-    assert set(calibration.maps) == {"classical", "learned"} and calibration.sites == (one_camera_walk.name,)
+    assert set(calibration.maps) == {OWN_GRAVITY, SFM_GRAVITY} and calibration.sites == (one_camera_walk.name,)
     assert 'backend = "ensemble"' in (cal / "config.toml").read_text().splitlines()
-    for score_map in calibration.maps.values():
-        assert list(score_map.probabilities) == sorted(score_map.probabilities) and score_map.hypotheses >= 14
+    for condition, maps in calibration.maps.items():
+        assert set(maps) == {"classical", "learned"}
+        for score_map in maps.values():
+            assert list(score_map.probabilities) == sorted(score_map.probabilities)
+            assert score_map.hypotheses >= (14 if condition == OWN_GRAVITY else 2)
     with (cal / "labels.csv").open() as f:
-        assert len(list(csv.DictReader(f))) == sum(m.hypotheses for m in calibration.maps.values())
+        labels = list(csv.DictReader(f))
+    assert len(labels) == sum(m.hypotheses for maps in calibration.maps.values() for m in maps.values())
+    assert {r["condition"] for r in labels} == {OWN_GRAVITY, SFM_GRAVITY}
+    sfm, sfm_out = walk_run
+    shutil.copytree(sfm_out / "sfm", tmp_path / "run" / "sfm")  # the crossview command takes its gravity
     run = ["crossview", str(campus_walk), "--out", str(tmp_path / "run"), "--backend", "ensemble"]
     assert main([*run, "--score-calibration", str(cal), *models]) == 0
     hyps = read_hypotheses(tmp_path / "run" / "crossview" / "hypotheses.json")
-    assert hyps.backend == "ensemble" and len(hyps.images) == 14
-    for image in hyps.images.values():
+    # the images matched with SfM's gravity: those given a submodel's whose gravity the check kept
+    kept = {r["submodel"] for r in json.loads((tmp_path / "run" / "crossview" / "gravity.json").read_text())
+            ["submodels"] if r["kept"]}  # fmt: skip
+    registered = {stem for stem, (sub, _, _) in gravity_by_submodel(sfm.submodels).items() if sub in kept}
+    assert hyps.backend == "ensemble" and len(hyps.images) == 14 and 0 < len(registered & set(hyps.images)) < 14
+    for stem, image in hyps.images.items():
         probabilities = [h.probability for h in image.hypotheses]
         assert probabilities == sorted(probabilities, reverse=True) and image.confidence == probabilities[0]
         assert len(image.hypotheses) <= 4 and {h.backend for h in image.hypotheses} == {"classical", "learned"}
+        condition = SFM_GRAVITY if stem in registered else OWN_GRAVITY
         for h in image.hypotheses:
-            assert h.probability == pytest.approx(calibration.probability(h.backend, h.score))
+            assert h.probability == pytest.approx(calibration.probability(h.backend, h.score, condition))
     capsys.readouterr()
     assert main([*run, "--score-calibration", str(cal), *models[:-1], "3"]) == 2
     assert "fitted with other settings of the classical backend" in capsys.readouterr().err

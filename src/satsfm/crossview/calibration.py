@@ -8,9 +8,13 @@ rises. Each pooled block's share of right hypotheses is smoothed by a uniform pr
 (n + 2)``, so that a block of a few hypotheses is never certain either way, and the blocks' values are
 kept non-decreasing after it. Between two blocks' mean scores the map is linear, beyond the ends flat.
 
-The file, ``CAL/calibration.json``, holds per backend the blocks' mean scores and probabilities, with the
-settings of the backends whose hypotheses it was fitted on (a calibration fitted on other settings does
-not hold for these).
+A backend's scores mean more where SfM gave the image its gravity and ground than where the image was
+matched by itself (its vanishing points or its own pitch search, and no SfM ground): a calibration holds
+one map per backend for each of these ``CONDITIONS``, and a hypothesis takes its query's.
+
+The file, ``CAL/calibration.json``, holds per condition and backend the blocks' mean scores and
+probabilities, with the settings of the backends whose hypotheses it was fitted on (a calibration fitted
+on other settings does not hold for these).
 """
 
 from __future__ import annotations
@@ -24,9 +28,19 @@ import numpy as np
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import read_json_object, write_json
 
-CALIBRATION_VERSION = 1
+CALIBRATION_VERSION = 2
 WITHIN_M = 5.0
 """A hypothesis is right when it lies within this many metres of the camera (the WRIVA-CVGL 5 m)."""
+OWN_GRAVITY = "own-gravity"
+"""The condition of an image matched by itself: no SfM gravity (``Query.gravity_pitch_roll_deg`` None)."""
+SFM_GRAVITY = "sfm-gravity"
+"""The condition of an image matched with its SfM submodel's gravity (and its ground rows where measured)."""
+CONDITIONS = (OWN_GRAVITY, SFM_GRAVITY)
+
+
+def condition_of(gravity_pitch_roll_deg: tuple[float, float] | None) -> str:
+    """The calibration condition of a query with this gravity."""
+    return OWN_GRAVITY if gravity_pitch_roll_deg is None else SFM_GRAVITY
 
 
 @dataclass(frozen=True)
@@ -67,24 +81,28 @@ def fit_score_map(scores: np.ndarray, right: np.ndarray) -> ScoreMap:
 
 @dataclass(frozen=True)
 class Calibration:
-    """Each calibrated backend's score map, and the settings its hypotheses were made with."""
+    """Each calibrated backend's score map per condition, and the settings its hypotheses were made with."""
 
-    maps: Mapping[str, ScoreMap]
+    maps: Mapping[str, Mapping[str, ScoreMap]]
+    """Per condition (``CONDITIONS``), per backend."""
     settings: Mapping[str, dict]
     """Per backend, the settings it ran with (``backends.part_settings``)."""
     sites: tuple[str, ...] = ()
     """The sites it was fitted on."""
     within_m: float = WITHIN_M
 
-    def probability(self, backend: str, score: float) -> float:
-        if backend not in self.maps:
-            raise SatsfmError(f"the score calibration has no map for backend {backend!r} (it has: "
-                              f"{', '.join(self.maps)})")  # fmt: skip
-        return float(self.maps[backend].probability(score))
+    def probability(self, backend: str, score: float, condition: str) -> float:
+        """The probability of ``backend``'s ``score`` in ``condition``; a one-line error without its map."""
+        maps = self.maps.get(condition, {})
+        if backend not in maps:
+            raise SatsfmError(f"the score calibration has no {condition} map for backend {backend!r} (it has: "
+                              f"{', '.join(maps) or 'none'})")  # fmt: skip
+        return float(maps[backend].probability(score))
 
     def to_dict(self) -> dict:
-        maps = {name: {"scores": list(m.scores), "probabilities": list(m.probabilities), "hypotheses": m.hypotheses,
-                       "right": m.right} for name, m in self.maps.items()}  # fmt: skip
+        maps = {condition: {name: {"scores": list(m.scores), "probabilities": list(m.probabilities),
+                                   "hypotheses": m.hypotheses, "right": m.right} for name, m in by_name.items()}
+                for condition, by_name in self.maps.items()}  # fmt: skip
         return {"version": CALIBRATION_VERSION, "within_m": self.within_m, "sites": list(self.sites),
                 "settings": dict(self.settings), "maps": maps}  # fmt: skip
 
@@ -108,7 +126,8 @@ def read_calibration(path: str | Path) -> Calibration:
     path = calibration_path(path)
     data = read_json_object(path)
     if data.get("version") != CALIBRATION_VERSION or not isinstance(data.get("maps"), dict):
-        raise SatsfmError(f"{path}: not a satsfm score calibration of version {CALIBRATION_VERSION}")
-    maps = {name: ScoreMap(tuple(m["scores"]), tuple(m["probabilities"]), m["hypotheses"], m["right"])
-            for name, m in data["maps"].items()}  # fmt: skip
+        raise SatsfmError(f"{path}: not a satsfm score calibration of version {CALIBRATION_VERSION} (satsfm calibrate "
+                          "fits one)")  # fmt: skip
+    maps = {condition: {name: ScoreMap(tuple(m["scores"]), tuple(m["probabilities"]), m["hypotheses"], m["right"])
+                        for name, m in by_name.items()} for condition, by_name in data["maps"].items()}  # fmt: skip
     return Calibration(maps, data["settings"], tuple(data["sites"]), data["within_m"])

@@ -3,9 +3,10 @@ hypotheses pooled on one scale.
 
 Each part runs with its own section's settings (``CrossviewConfig.classical``, ``.learned``) and gives up to
 ``top_k`` hypotheses; each hypothesis' score goes through that part's map of the score calibration
-(``satsfm.crossview.calibration``, fitted by ``satsfm calibrate`` on posed sites with the same settings) to
-its chance of lying within 5 m of the camera. An image's pooled hypotheses (up to ``2 top_k``) are ranked by
-that probability, keep the part that made them as their ``backend``, and the consensus weighs them by it
+(``satsfm.crossview.calibration``, fitted by ``satsfm calibrate`` on posed sites with the same settings) for
+the image's condition (matched with its SfM submodel's gravity or by itself) to its chance of lying within
+5 m of the camera. An image's pooled hypotheses (up to ``2 top_k``) are ranked by that probability, keep
+the part that made them as their ``backend``, and the consensus weighs them by it
 (``consensus.kde.Hypotheses.prior_weight``). The image's pitch is that of its best hypothesis' part, its
 confidence that hypothesis' probability, its status both parts'. A part's fallback (an image it could not
 localise) is dropped; the image is a fallback when both parts give one.
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from satsfm.crossview.backends import Backend, Query, SearchArea, make_backend, part_settings
-from satsfm.crossview.calibration import Calibration, calibration_path, read_calibration
+from satsfm.crossview.calibration import CONDITIONS, Calibration, calibration_path, condition_of, read_calibration
 from satsfm.crossview.config import ENSEMBLE_PARTS
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND, ImageHypotheses
 from satsfm.crossview.store import ImageStore
@@ -43,10 +44,12 @@ def _compared(settings: Mapping) -> dict:
 
 
 def check_calibration(calibration: Calibration, conf: CrossviewConfig, path: Path) -> None:
-    """A one-line error when ``calibration`` lacks a part's map or was fitted with other settings of it."""
+    """A one-line error when ``calibration`` lacks a part's map in a condition or was fitted with other
+    settings of it."""
     for part in ENSEMBLE_PARTS:
-        if part not in calibration.maps:
-            raise SatsfmError(f"score calibration {path} has no map for the {part} backend")
+        for condition in CONDITIONS:
+            if part not in calibration.maps.get(condition, {}):
+                raise SatsfmError(f"score calibration {path} has no {condition} map for the {part} backend")
         if _compared(calibration.settings.get(part, {})) != _compared(part_settings(conf, part)):
             raise SatsfmError(f"score calibration {path} was fitted with other settings of the {part} backend "
                               "(weights, top_k or its section): run satsfm calibrate with these")  # fmt: skip
@@ -80,7 +83,8 @@ class EnsembleBackend:
             self.parts[name] = part
 
     def localize(self, query: Query, area: SearchArea) -> ImageHypotheses:
-        return self.pooled({name: part.localize(query, area) for name, part in self.parts.items()})
+        return self.pooled({name: part.localize(query, area) for name, part in self.parts.items()},
+                           condition_of(query.gravity_pitch_roll_deg))  # fmt: skip
 
     def localize_all(self, queries: Sequence[Query], area: SearchArea, store: ImageStore | None = None,
                      executor: Executor | None = None) -> dict[str, ImageHypotheses]:  # fmt: skip
@@ -94,11 +98,14 @@ class EnsembleBackend:
             results[name] = part.localize_all(queries, area, part_store, executor)
             if k == 0:
                 store.resumed, store.done = part_store.resumed, part_store.done
-        return {q.stem: self.pooled({name: results[name][q.stem] for name in self.parts}) for q in queries}
+        return {q.stem: self.pooled({name: results[name][q.stem] for name in self.parts},
+                                    condition_of(q.gravity_pitch_roll_deg)) for q in queries}  # fmt: skip
 
-    def pooled(self, parts: Mapping[str, ImageHypotheses]) -> ImageHypotheses:
-        """One image's parts' hypotheses on one scale (module docstring)."""
-        ranked = sorted(((self.calibration.probability(name, h.score), name, h) for name, im in parts.items()
+    def pooled(self, parts: Mapping[str, ImageHypotheses], condition: str) -> ImageHypotheses:
+        """One image's parts' hypotheses on one scale (module docstring), by the maps of its ``condition``
+        (``calibration.CONDITIONS``)."""
+        ranked = sorted(((self.calibration.probability(name, h.score, condition), name, h)
+                         for name, im in parts.items()
                          for h in im.hypotheses if h.backend != FALLBACK_BACKEND), key=lambda t: -t[0])  # fmt: skip
         status = "; ".join(f"{name}: {im.status}" for name, im in parts.items())
         if not ranked:  # every part's fallback: the first's stands in

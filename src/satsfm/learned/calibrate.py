@@ -2,13 +2,17 @@
 the labels, as in training; never a held-out synthetic site).
 
 Each part of the ensemble (``crossview.config.ENSEMBLE_PARTS``) runs the cross-view stage on every site
-with the settings given (``OUT/sites/<site>/<part>/crossview/``: a rerun reuses the finished sites and
-images); each of its hypotheses is labelled right when it lies within ``WITHIN_M`` of the camera's
-reference position, and the part's scores are mapped to the share of right ones
+with the settings given twice, as a run has it match its images: each image by itself
+(``OUT/sites/<site>/<part>/crossview/``), and after the site's SfM (``OUT/sites/<site>/sfm/``, the default
+``SfmConfig``, as ``satsfm run``'s first pass) with each registered image's submodel gravity and ground
+(``OUT/sites/<site>/<part>/with-sfm/crossview/``); a rerun reuses the finished stages and images. Each
+hypothesis is labelled right when it lies within ``WITHIN_M`` of the camera's reference position, and each
+part's scores in each condition (``calibration.CONDITIONS``: the second run's images that kept their SfM
+gravity are the ``sfm-gravity`` ones) are mapped to the share of right ones
 (``satsfm.crossview.calibration``). Writes ``OUT/config.toml`` (the settings), ``OUT/calibration.json``
-(the maps, the parts' settings, the sites) and ``OUT/labels.csv`` (part, site, image, rank, score,
-distance to the camera in metres). Use sites the models were not trained on: a model's scores on its
-own training images are higher than on a new site's, and the calibration would trust them too much.
+(the maps, the parts' settings, the sites) and ``OUT/labels.csv`` (condition, part, site, image, rank,
+score, distance to the camera in metres). Use sites the models were not trained on: a model's scores on
+its own training images are higher than on a new site's, and the calibration would trust them too much.
 """
 
 from __future__ import annotations
@@ -23,7 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from satsfm.crossview.backends import part_settings
-from satsfm.crossview.calibration import WITHIN_M, Calibration, fit_score_map, write_calibration
+from satsfm.crossview.calibration import (
+    CONDITIONS,
+    OWN_GRAVITY,
+    SFM_GRAVITY,
+    WITHIN_M,
+    Calibration,
+    fit_score_map,
+    write_calibration,
+)
 from satsfm.crossview.config import ENSEMBLE_PARTS, CrossviewConfig, EnsembleConfig
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND
 from satsfm.crossview.pipeline import default_executor
@@ -31,12 +43,25 @@ from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.crossview.tiling import site_frame
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
+from satsfm.io.jsonfile import read_json_object
 from satsfm.learned.samples import posed_images, posed_site
 from satsfm.settings import to_toml
+from satsfm.sfm import SfmConfig
+from satsfm.sfm import run as sfm_run
+from satsfm.sfm.submodel import Submodel, gravity_by_submodel
 
 log = logging.getLogger(__name__)
 
-LABEL_COLUMNS = ("part", "site", "image", "rank", "score", "distance_m")
+LABEL_COLUMNS = ("condition", "part", "site", "image", "rank", "score", "distance_m")
+
+
+def _with_sfm_gravity(submodels: Sequence[Submodel], cv_dir: Path) -> set[str]:
+    """The images a cross-view run in ``cv_dir`` on ``submodels`` matched with their submodel's gravity: those
+    with one, but for the submodels whose gravity its check did not keep (``OUT/crossview/gravity.json``)."""
+    gravity = cv_dir / "gravity.json"
+    records = read_json_object(gravity)["submodels"] if gravity.exists() else []
+    rejected = {r["submodel"] for r in records if not r["kept"]}
+    return {stem for stem, (sub, _, _) in gravity_by_submodel(submodels).items() if sub not in rejected}
 
 
 def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfig | None = None,
@@ -54,29 +79,41 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
     (out / "config.toml").write_text(f"# satsfm calibrate {' '.join(map(str, sites))}\n" + to_toml(ensemble_conf))
     parts = {part: replace(conf, backend=part) for part in ENSEMBLE_PARTS}
     executors = {part: default_executor(part_conf, workers) for part, part_conf in parts.items()}
-    rows: list[tuple[str, str, str, int, float, float]] = []
+    rows: list[tuple[str, str, str, str, int, float, float]] = []
     names = []
     for site_dir in sites:
         site = posed_site(site_dir)
         names.append(site.name)
         frame = site_frame([GeoRaster(path) for path in site.raster_paths])  # the frame of both parts' hypotheses
         truth = {p.stem: (p.east_m, p.north_m) for p in posed_images(site, frame)}
+        site_out = out / "sites" / site.name
+        submodels = sfm_run(site.root, site_out, SfmConfig()).submodels
         for part, part_conf in parts.items():
-            hyps = crossview_run(site.root, out / "sites" / site.name / part, part_conf, executor=executors[part])
-            for stem, image in sorted(hyps.images.items()):
-                if stem not in truth:
-                    continue
-                for rank, h in enumerate(x for x in image.hypotheses if x.backend != FALLBACK_BACKEND):
-                    rows.append((part, site.name, stem, rank, h.score, math.dist(truth[stem], (h.east_m, h.north_m))))
+            alone = crossview_run(site.root, site_out / part, part_conf, executor=executors[part])
+            sfm_out = site_out / part / "with-sfm"
+            with_sfm = crossview_run(site.root, sfm_out, part_conf, submodels=submodels, executor=executors[part])
+            matched = {OWN_GRAVITY: (alone, set(alone.images)),
+                       SFM_GRAVITY: (with_sfm, _with_sfm_gravity(submodels, sfm_out / "crossview"))}  # fmt: skip
+            for condition, (hyps, stems) in matched.items():
+                for stem in sorted(stems & set(truth) & set(hyps.images)):
+                    kept = (x for x in hyps.images[stem].hypotheses if x.backend != FALLBACK_BACKEND)
+                    for rank, h in enumerate(kept):
+                        distance_m = math.dist(truth[stem], (h.east_m, h.north_m))
+                        rows.append((condition, part, site.name, stem, rank, h.score, distance_m))
         log.info("calibrate: %s: %d labelled hypotheses so far", site.name, len(rows))
-    maps = {}
-    for part in ENSEMBLE_PARTS:
-        scores = np.array([r[4] for r in rows if r[0] == part])
-        right = np.array([r[5] <= WITHIN_M for r in rows if r[0] == part])
-        maps[part] = fit_score_map(scores, right)
-        log.info("calibrate: %s: %d hypotheses, %d within %.0f m, %d knots, P %.3f .. %.3f", part,
-                 maps[part].hypotheses, maps[part].right, WITHIN_M, len(maps[part].scores),
-                 maps[part].probabilities[0], maps[part].probabilities[-1])  # fmt: skip
+    maps: dict[str, dict] = {condition: {} for condition in CONDITIONS}
+    for condition in CONDITIONS:
+        for part in ENSEMBLE_PARTS:
+            labelled = [r for r in rows if r[0] == condition and r[1] == part]
+            if not labelled:
+                why = " (SfM registered none of their images)" if condition == SFM_GRAVITY else ""
+                raise SatsfmError(f"satsfm calibrate: no {condition} hypothesis of the {part} backend here{why}")
+            scores, right = np.array([r[5] for r in labelled]), np.array([r[6] <= WITHIN_M for r in labelled])
+            score_map = fit_score_map(scores, right)
+            maps[condition][part] = score_map
+            log.info("calibrate: %s, %s: %d hypotheses, %d within %.0f m, %d knots, P %.3f .. %.3f", part, condition,
+                     score_map.hypotheses, score_map.right, WITHIN_M, len(score_map.scores),
+                     score_map.probabilities[0], score_map.probabilities[-1])  # fmt: skip
     with (out / "labels.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(LABEL_COLUMNS)
