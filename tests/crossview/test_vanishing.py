@@ -7,7 +7,7 @@ from satsfm.crossview.backends import Query, make_backend
 from satsfm.crossview.classical import ClassicalConfig
 from satsfm.crossview.config import CrossviewConfig
 from satsfm.crossview.pipeline import search_area
-from satsfm.crossview.vanishing import estimate_vertical
+from satsfm.crossview.vanishing import vertical_from_segments, vertical_segments
 from satsfm.geo.orientation import heading_pitch_roll_from_cam_from_enu, pitch_roll_from_up
 from satsfm.io.site import load_site
 from satsfm.io.wriva import read_metadata
@@ -21,7 +21,7 @@ def test_the_vertical_vanishing_point_gives_the_pitch_and_roll_of_campus_views(c
         _, pitch, roll = heading_pitch_roll_from_cam_from_enu(meta.extrinsics.cam_from_enu())
         k = meta.intrinsics  # the segments are straight in the undistorted image
         gray = cv2.undistort(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), k.camera_matrix, k.opencv_distortion())
-        found = estimate_vertical(gray, k.camera_matrix, np.random.default_rng(0))
+        found = vertical_from_segments(*vertical_segments(gray, k.camera_matrix), np.random.default_rng(0))
         if found is not None:
             pitch_est, roll_est = pitch_roll_from_up(found)
             pitch_errors.append(abs(pitch_est - pitch))
@@ -38,8 +38,8 @@ def test_an_image_without_vertical_lines_gives_no_estimate():
     gray = cv2.GaussianBlur(rng.uniform(0, 255, (480, 640)).astype(np.uint8), (0, 0), 3)  # texture, no lines
     stripes = np.repeat((np.arange(480) // 40 % 2 * 200).astype(np.uint8)[:, None], 640, axis=1)  # horizontal
     K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
-    assert estimate_vertical(gray, K, rng) is None
-    assert estimate_vertical(stripes, K, rng) is None
+    assert vertical_from_segments(*vertical_segments(gray, K), rng) is None
+    assert vertical_from_segments(*vertical_segments(stripes, K), rng) is None
 
 
 def test_without_sfm_the_vanishing_point_localizes_views_the_pitch_search_misses(campus_walk):

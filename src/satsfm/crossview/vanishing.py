@@ -42,7 +42,7 @@ def vertical_from_segments(normals: np.ndarray, length: np.ndarray, rng: np.rand
                            min_inliers: int = 8) -> np.ndarray | None:  # fmt: skip
     """The world's up, a unit vector in camera axes (x right, y down, z forward), that most of the segments'
     length (``vertical_segments``) agrees with within ``max_error_deg``, or None when fewer than
-    ``min_inliers`` segments agree on one."""
+    ``min_inliers`` segments agree on one. Its pitch and roll: ``satsfm.geo.orientation.pitch_roll_from_up``."""
     if len(normals) < max(min_inliers, 2):
         return None
     max_sin = np.sin(np.radians(max_error_deg))
@@ -64,10 +64,3 @@ def vertical_from_segments(normals: np.ndarray, length: np.ndarray, rng: np.rand
     if up[1] > 0:  # camera y points down, so the world's up has a negative y for an upright camera
         up = -up
     return up
-
-
-def estimate_vertical(gray: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
-    """The world's up, a unit vector in camera axes, from the image's near-vertical segments with the default
-    settings (module docstring; ``vertical_segments`` then ``vertical_from_segments``), or None when too few
-    agree on one. Its pitch and roll: ``satsfm.geo.orientation.pitch_roll_from_up``."""
-    return vertical_from_segments(*vertical_segments(gray, K), rng)
