@@ -129,6 +129,16 @@ def _without_rejected_gravity(queries: Sequence[Query], images: dict[str, ImageH
             if stem in again else hyps for stem, hyps in images.items()}, len(again)  # fmt: skip
 
 
+def images_with_sfm_gravity(submodels: Sequence[Submodel], out_dir: str | Path) -> set[str]:
+    """The stems of the images the cross-view run in ``out_dir`` on ``submodels`` matched with their SfM
+    submodel's gravity: those given one (``gravity_by_submodel``, as ``image_queries``), but those of the
+    submodels whose gravity the check did not keep (``OUT/crossview/gravity.json``)."""
+    gravity = Path(out_dir) / "crossview" / "gravity.json"
+    records = read_json_object(gravity)["submodels"] if gravity.exists() else []
+    rejected = {r["submodel"] for r in records if not r["kept"]}
+    return {stem for stem, (sub, _, _) in gravity_by_submodel(submodels).items() if sub not in rejected}
+
+
 def _queries_digest(queries: Sequence[Query]) -> str:
     """What the hypotheses depend on of the queries: cameras, gravity, ground rows, measured heights."""
     digest = hashlib.sha1()

@@ -38,30 +38,19 @@ from satsfm.crossview.calibration import (
 )
 from satsfm.crossview.config import ENSEMBLE_PARTS, CrossviewConfig, EnsembleConfig
 from satsfm.crossview.hypotheses import FALLBACK_BACKEND
-from satsfm.crossview.pipeline import default_executor
+from satsfm.crossview.pipeline import default_executor, images_with_sfm_gravity
 from satsfm.crossview.pipeline import run as crossview_run
 from satsfm.crossview.tiling import site_frame
 from satsfm.errors import SatsfmError
 from satsfm.geo.raster import GeoRaster
-from satsfm.io.jsonfile import read_json_object
 from satsfm.learned.samples import posed_images, posed_site
 from satsfm.settings import to_toml
 from satsfm.sfm import SfmConfig
 from satsfm.sfm import run as sfm_run
-from satsfm.sfm.submodel import Submodel, gravity_by_submodel
 
 log = logging.getLogger(__name__)
 
 LABEL_COLUMNS = ("condition", "part", "site", "image", "rank", "score", "distance_m")
-
-
-def _with_sfm_gravity(submodels: Sequence[Submodel], cv_dir: Path) -> set[str]:
-    """The images a cross-view run in ``cv_dir`` on ``submodels`` matched with their submodel's gravity: those
-    with one, but for the submodels whose gravity its check did not keep (``OUT/crossview/gravity.json``)."""
-    gravity = cv_dir / "gravity.json"
-    records = read_json_object(gravity)["submodels"] if gravity.exists() else []
-    rejected = {r["submodel"] for r in records if not r["kept"]}
-    return {stem for stem, (sub, _, _) in gravity_by_submodel(submodels).items() if sub not in rejected}
 
 
 def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfig | None = None,
@@ -93,7 +82,7 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
             sfm_out = site_out / part / "with-sfm"
             with_sfm = crossview_run(site.root, sfm_out, part_conf, submodels=submodels, executor=executors[part])
             matched = {OWN_GRAVITY: (alone, set(alone.images)),
-                       SFM_GRAVITY: (with_sfm, _with_sfm_gravity(submodels, sfm_out / "crossview"))}  # fmt: skip
+                       SFM_GRAVITY: (with_sfm, images_with_sfm_gravity(submodels, sfm_out))}  # fmt: skip
             for condition, (hyps, stems) in matched.items():
                 for stem in sorted(stems & set(truth) & set(hyps.images)):
                     kept = (x for x in hyps.images[stem].hypotheses if x.backend != FALLBACK_BACKEND)

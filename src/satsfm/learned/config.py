@@ -212,8 +212,8 @@ class LearnedConfig:
     peak_separation_m: float = 35.0
     """Hypotheses are the best placements at least this far apart (half a 70 m cell by default) ..."""
     placement_radius_m: float = 4.0
-    """... a placement's worth the retriever's probability (its softmax over the area, headings summed) within
-    this radius of it, which ranks and scores the hypotheses (docs/experiments.md, 2026-12-25 fifteenth)."""
+    """... and each is worth the retriever's probability (its softmax over the area, headings summed) within
+    this radius of it, which ranks and scores them (docs/experiments.md, 2026-12-25 fifteenth)."""
     loose_vanishing_min_inliers: int = 5
     """Without SfM gravity, an image whose vertical vanishing point is not found (``crossview.vanishing``'s
     defaults: 8 segments within 0.5 deg) is looked at again, needing only this many segments to agree ..."""
