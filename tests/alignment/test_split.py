@@ -193,3 +193,26 @@ def test_images_whose_fix_and_top_1_disagree_leave_a_look_alike_placement():
     assert errors[False][top1_right].min() >= 30.0
     assert errors[True][top1_right].max() <= 5.0
     assert errors[True][:40].max() <= 5.0 and errors[False][:40].max() <= 5.0
+
+
+def test_images_go_to_the_part_their_hypotheses_back_most():
+    """The glued street: the six glued views whose top-1 is the twin (their second right) stay with the
+    submodel, about 40 m off, when the splits alone decide. Three of them have a third hypothesis at the
+    truth too (backing 0.8 + 0.64 there against 1.0 at the twin): reassigned by support, they join the
+    part split off by the other glued views and land within 5 m, unflagged; the other three and the 40
+    stay where they were."""
+    rng = np.random.default_rng(4)
+    q, yaw, true_p, en, hd, glued, top1_right = _glued_street(rng)
+    twin_top1 = glued[1::2]
+    backed = twin_top1[:3]
+    en[backed, 2] = true_p[backed] + rng.normal(0, 1.0, (3, 2))
+    hd[backed, 2] = hd[backed, 1] + rng.normal(0, 2.0, 3)
+    hyps = Hypotheses(en, wrap_deg(hd))
+    _, off = _placement_errors(q, yaw, hyps, AlignConfig(reassign_by_support=False), true_p)
+    parts, on = _placement_errors(q, yaw, hyps, AlignConfig(), true_p)
+    assert off[backed].min() >= 30.0 and off[top1_right].max() <= 5.0
+    assert on[backed].max() <= 5.0 and on[top1_right].max() <= 5.0 and on[:40].max() <= 5.0
+    assert on[twin_top1[3:]].min() >= 30.0
+    (joined,) = [p for p in parts if set(backed) <= set(p.images)]
+    assert set(top1_right) <= set(joined.images) and not joined.outlier.any()
+    assert set(joined.images[joined.reassigned]) == set(backed)

@@ -66,6 +66,7 @@ def _part_record(submodel: int, stems: list[str], part: AlignedPart) -> dict:
         "submodel": submodel, "part": part.path, "images": [stems[i] for i in part.images],
         "reason": part.reason, "inherited": part.inherited, "confidence": part.confidence,
         "num_outliers": int(part.outlier.sum()),
+        "reassigned": [] if part.reassigned is None else [stems[i] for i in part.images[part.reassigned]],
         "similarity": None if part.similarity is None else {
             "scale": part.similarity.scale, "yaw_deg": part.similarity.yaw_deg,
             "translation_m": part.similarity.translation.tolist()},

@@ -23,6 +23,10 @@ halves the consensus support, so one that is weak overall but coherent on enough
 (``min_part_inliers``, ``min_part_inlier_fraction``) is judged on those alone before splitting. A
 consensus whose scale puts the cameras implausibly high or low above the ground
 (``satsfm.alignment.heights``) is unreliable. Every split is recorded.
+
+Once the splits are done, each image of a submodel that several similarities place (its own parts') goes
+to the one its hypotheses back most (``reassign_by_support``): the splits follow the top-1, and where two
+sub-scenes are glued an image's top-1 can be its twin while its other hypotheses say where it stands.
 """
 
 from __future__ import annotations
@@ -74,6 +78,9 @@ class AlignConfig:
     it goes back to its parent unflagged."""
     max_depth: int = 4
     """Splits nest at most this deep."""
+    reassign_by_support: bool = True
+    """Once split, each image goes to the part whose similarity its hypotheses back most, where that backing
+    exceeds its own part's (``reassign_by_support``)."""
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)
     height: HeightConfig = field(default_factory=HeightConfig)
     """A part whose scale puts its cameras implausibly high or low above the ground is unreliable."""
@@ -100,6 +107,8 @@ class AlignedPart:
     outlier: np.ndarray  # (len(images),) bool: no hypothesis agrees with the similarity
     inherited: bool = False
     """True when the images stay with the parent's similarity because their own part was unreliable."""
+    reassigned: np.ndarray | None = None
+    """(len(images),) bool: moved here from another part by ``reassign_by_support``; None: none was."""
 
 
 def _same_scale(part: Similarity, parent: Similarity, conf: AlignConfig) -> bool:
@@ -213,4 +222,45 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
     if back:
         keep = np.sort(np.concatenate([keep, back]))
         parts[0] = AlignedPart(path, keep, sim, result.confidence, "ok", np.zeros(len(keep), bool))
-    return parts
+    return reassign_by_support(parts, q, yaw_deg, hyps, conf) if depth == 0 and conf.reassign_by_support else parts
+
+
+def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses,
+                        conf: AlignConfig) -> list[AlignedPart]:  # fmt: skip
+    """The parts of one submodel (levelled centres ``q`` ``(N, 2)``, yaws ``yaw_deg`` ``(N,)``, hypotheses
+    ``hyps`` of its N images), each image that a similarity places moved to the part of its own similarity
+    (``reason`` ok) whose placement its hypotheses back most: the summed prior weight
+    (``Hypotheses.prior_weight``) of those within the outlier reach with a heading that agrees, where that
+    sum exceeds its own similarity's. A moved image is not an outlier; a part left empty is dropped."""
+    own = [(k, part.similarity) for k, part in enumerate(parts) if part.similarity is not None and part.reason == "ok"]
+    if len(own) < 2:
+        return parts
+    weight = np.nan_to_num(hyps.prior_weight(conf.consensus.rank_weight_decay))
+    reach = hyps.reach_m(conf.outlier_threshold_m, conf.consensus)
+    max_turn_deg = 3 * conf.consensus.rotation_bandwidth_deg
+    support = np.stack([((hypothesis_residuals_m(sim, q, yaw_deg, hyps, max_turn_deg) <= reach) * weight).sum(axis=1)
+                        for _, sim in own])  # fmt: skip  # (own parts, N)
+    target = np.full(len(q), -1)  # the part (index into parts) each image moves to, -1: stays
+    for part in parts:
+        # an inherited part's similarity is its parent's
+        mine = next((j for j, (_, sim) in enumerate(own) if sim is part.similarity), None)
+        if mine is None:
+            continue
+        best = support[:, part.images].argmax(axis=0)
+        gain = support[best, part.images] > support[mine, part.images] + 1e-9
+        target[part.images[gain]] = np.array([k for k, _ in own])[best[gain]]
+    if not (target >= 0).any():
+        return parts
+    out = []
+    for k, part in enumerate(parts):
+        stays = target[part.images] < 0
+        moved_in = np.flatnonzero(target == k)
+        images = np.concatenate([part.images[stays], moved_in])
+        if not len(images):
+            continue
+        order = np.argsort(images)
+        outlier = np.concatenate([part.outlier[stays], np.zeros(len(moved_in), bool)])[order]
+        reassigned = np.concatenate([np.zeros(stays.sum(), bool), np.ones(len(moved_in), bool)])[order]
+        out.append(replace(part, images=images[order], outlier=outlier,
+                           reassigned=reassigned if reassigned.any() else None))  # fmt: skip
+    return out

@@ -9,9 +9,10 @@
 - The paper's tables and the error CDF, from ``eval/summaries.json`` (when the run was evaluated).
 - The consensus per submodel as pictures: where each part put its images and where their top-1
   hypotheses are, with each part's confidence and whether it was split off.
-- Every part of every submodel with why it was or was not trusted (``aligned/alignment.json``), the
-  unreliable submodels' weighed placements, and every image in a table: its full status (which evidence
-  placed it), confidence, part, error (when known) and how the cross-view stage matched it.
+- Every part of every submodel with why it was or was not trusted (``aligned/alignment.json``) and the
+  images its hypotheses' backing moved into it, the unreliable submodels' weighed placements, and every
+  image in a table: its full status (which evidence placed it), confidence, part, error (when known) and
+  how the cross-view stage matched it.
 - The run's timings and its resolved settings.
 """
 
@@ -154,11 +155,14 @@ def _table(header: list[str], rows: list[list[Any]], table_id: str = "") -> str:
 
 
 def _parts_section(alignment: dict) -> str:
-    """Every part of every submodel with its reason, and the unreliable submodels' weighed placements."""
+    """Every part of every submodel with its reason and the images its hypotheses' backing moved into it from
+    another part, and the unreliable submodels' weighed placements."""
     rows = [[p["submodel"], p["part"], len(p["images"]), p["reason"], p["confidence"],
-             None if p["similarity"] is None else round(p["similarity"]["scale"], 3)]
+             None if p["similarity"] is None else round(p["similarity"]["scale"], 3),
+             ", ".join(p.get("reassigned", [])) or None]
             for p in alignment.get("parts", [])]  # fmt: skip
-    out = "<h2>Parts</h2>" + _table(["submodel", "part", "images", "reason", "confidence", "scale"], rows, "parts")
+    columns = ["submodel", "part", "images", "reason", "confidence", "scale", "moved in by their hypotheses"]
+    out = "<h2>Parts</h2>" + _table(columns, rows, "parts")
     decisions = alignment.get("decisions", [])
     if decisions:
         items = "".join(f"<li>submodel {d['submodel']}: {len(d['placements'])} placement(s) weighed; "
