@@ -231,7 +231,7 @@ def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.nda
     ``hyps`` of its N images), each image that a similarity places moved to the part of its own similarity
     (``reason`` ok) whose placement its hypotheses back most: the summed prior weight
     (``Hypotheses.prior_weight``) of those within the outlier reach with a heading that agrees, where that
-    sum exceeds its own similarity's. A moved image is not an outlier; a part left empty is dropped."""
+    sum exceeds its own similarity's. A moved image is not an outlier; a split-off part left empty is dropped."""
     own = [(k, part.similarity) for k, part in enumerate(parts) if part.similarity is not None and part.reason == "ok"]
     if len(own) < 2:
         return parts
@@ -256,7 +256,7 @@ def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.nda
         stays = target[part.images] < 0
         moved_in = np.flatnonzero(target == k)
         images = np.concatenate([part.images[stays], moved_in])
-        if not len(images):
+        if not len(images) and k:  # the submodel's own part stays, empty or not: its consensus is the record
             continue
         order = np.argsort(images)
         outlier = np.concatenate([part.outlier[stays], np.zeros(len(moved_in), bool)])[order]
