@@ -140,6 +140,13 @@ class Covisibility:
         return len(mine & rest) / len(mine) if mine else 1.0
 
 
+def _agreeing(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig) -> np.ndarray:
+    """(N, K) the hypotheses within the outlier reach (``Hypotheses.reach_m`` of ``outlier_threshold_m``) of
+    where ``sim`` puts the images (levelled centres ``q``, yaws ``yaw_deg``), with a heading that agrees."""
+    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
+    return residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus) <= 1.0
+
+
 def _top1_against(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
     """(N,) the images whose headed top-1 is not ``within`` reach ((N, K))."""
     valid = np.isfinite(hyps.east_north_m).all(axis=-1)
@@ -178,10 +185,8 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
                             np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
     assert sim is not None  # a reliable consensus has one
-    # per image, its nearest hypothesis with a heading that agrees, relative to the threshold's reach
-    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
-    within = residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus) <= 1.0
-    outlier = ~within.any(axis=1)
+    within = _agreeing(sim, q, yaw_deg, hyps, conf)
+    outlier = ~np.asarray(within.any(axis=1))
     if conf.outlier_by_fix:
         outlier |= _against_fix_and_top1(hyps, within)
     off_top1 = ~outlier & _top1_against(hyps, within) if conf.outlier_by_top1 else np.zeros(len(q), bool)
@@ -236,10 +241,8 @@ def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.nda
     if len(own) < 2:
         return parts
     weight = np.nan_to_num(hyps.prior_weight(conf.consensus.rank_weight_decay))
-    reach = hyps.reach_m(conf.outlier_threshold_m, conf.consensus)
-    max_turn_deg = 3 * conf.consensus.rotation_bandwidth_deg
-    support = np.stack([((hypothesis_residuals_m(sim, q, yaw_deg, hyps, max_turn_deg) <= reach) * weight).sum(axis=1)
-                        for _, sim in own])  # fmt: skip  # (own parts, N)
+    support = np.stack([(_agreeing(sim, q, yaw_deg, hyps, conf) * weight).sum(axis=1) for _, sim in own])  # (own, N)
+    own_index = np.array([k for k, _ in own])
     target = np.full(len(q), -1)  # the part (index into parts) each image moves to, -1: stays
     for part in parts:
         # an inherited part's similarity is its parent's
@@ -248,7 +251,7 @@ def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.nda
             continue
         best = support[:, part.images].argmax(axis=0)
         gain = support[best, part.images] > support[mine, part.images] + 1e-9
-        target[part.images[gain]] = np.array([k for k, _ in own])[best[gain]]
+        target[part.images[gain]] = own_index[best[gain]]
     if not (target >= 0).any():
         return parts
     out = []
