@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from satsfm.alignment.heights import HeightConfig, implausible_height
-from satsfm.consensus.kde import ConsensusConfig, Hypotheses, consensus, hypothesis_residuals_m
+from satsfm.consensus.kde import ConsensusConfig, Hypotheses, agreeing_hypotheses, consensus
 from satsfm.geo.angles import angle_diff_deg
 from satsfm.geo.similarity import Similarity
 
@@ -98,14 +98,12 @@ def _placements(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: Deci
     scale puts the cameras at an implausible height is none."""
     out: list[Placement] = []
     rest = hyps
-    turn_deg = 3 * weighing.consensus.rotation_bandwidth_deg
     for _ in range(conf.placements):
         result = consensus(q, yaw_deg, rest, weighing.consensus)
         if result.similarity is None:
             break
-        residual = hypothesis_residuals_m(result.similarity, q, yaw_deg, rest, turn_deg)
-        within = residual / rest.reach_m(weighing.threshold_m, weighing.consensus) <= 1.0
-        agreeing = within.any(axis=1)
+        within = agreeing_hypotheses(result.similarity, q, yaw_deg, rest, weighing.threshold_m, weighing.consensus)
+        agreeing = np.asarray(within.any(axis=1))
         if agreeing.sum() < weighing.consensus.min_inliers:
             break
         if implausible_height(result.similarity, weighing.heights_level, weighing.height) is None:

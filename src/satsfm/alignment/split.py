@@ -44,8 +44,8 @@ from satsfm.consensus.kde import (
     ConsensusConfig,
     ConsensusResult,
     Hypotheses,
+    agreeing_hypotheses,
     consensus,
-    hypothesis_residuals_m,
 )
 from satsfm.geo.similarity import Similarity
 
@@ -143,8 +143,7 @@ class Covisibility:
 def _agreeing(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig) -> np.ndarray:
     """(N, K) the hypotheses within the outlier reach (``Hypotheses.reach_m`` of ``outlier_threshold_m``) of
     where ``sim`` puts the images (levelled centres ``q``, yaws ``yaw_deg``), with a heading that agrees."""
-    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.consensus.rotation_bandwidth_deg)
-    return residual / hyps.reach_m(conf.outlier_threshold_m, conf.consensus) <= 1.0
+    return agreeing_hypotheses(sim, q, yaw_deg, hyps, conf.outlier_threshold_m, conf.consensus)
 
 
 def _top1_against(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:

@@ -175,6 +175,14 @@ def hypothesis_residuals_m(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, 
     return residuals_at_m(sim.apply(q), sim.heading_deg(yaw_deg), hyps, max_turn_deg)
 
 
+def agreeing_hypotheses(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, threshold_m: float,
+                        conf: ConsensusConfig) -> np.ndarray:  # fmt: skip
+    """``(N, K)`` bool: the hypotheses within reach (``Hypotheses.reach_m`` of ``threshold_m``) of where ``sim``
+    puts the images (levelled centres ``q``, yaws ``yaw_deg``), their heading within 3 rotation bandwidths."""
+    residual = hypothesis_residuals_m(sim, q, yaw_deg, hyps, 3 * conf.rotation_bandwidth_deg)
+    return np.asarray(residual / hyps.reach_m(threshold_m, conf) <= 1.0)
+
+
 def _failed(n: int, reason: str, **diagnostics) -> ConsensusResult:
     return ConsensusResult(None, np.full(n, -1), 0.0, False, reason, diagnostics)
 
