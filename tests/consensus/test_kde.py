@@ -279,3 +279,24 @@ def test_calibrated_probabilities_weigh_pooled_sources_on_one_scale():
         result = consensus(q, alpha, hyps)
         offset = result.similarity.apply(q) - true_p
         assert result.reliable and np.abs(np.median(offset, axis=0) - [east_m, 0.0]).max() < 1.5
+
+
+def test_a_stated_uncertainty_weighs_the_least_squares_by_its_inverse_variance():
+    """Half the images of a walk have one right hypothesis 0.3 m off (stating 0.3 m), the other half one 3 m
+    off and biased 3 m east (stating 3 m). Unstated, both halves pull the fit alike; stated, the precise
+    half holds it."""
+    rng = np.random.default_rng(5)
+    q, alpha = _walk(40, rng)
+    true_p, true_h = TRUTH.apply(q), TRUTH.heading_deg(alpha)
+    precise = np.arange(40) % 2 == 0
+    sigma_m = np.where(precise, 0.3, 3.0)
+    en = true_p + np.where(precise[:, None], 0.0, [3.0, 0.0]) + rng.normal(0, 1, true_p.shape) * sigma_m[:, None]
+    hd = wrap_deg(true_h + rng.normal(0, 2.0, 40))
+    errors = {}
+    for stated in (False, True):
+        hyps = Hypotheses(en[:, None], hd[:, None], sigma_m[:, None] if stated else None)
+        result = consensus(q, alpha, hyps)
+        assert result.reliable
+        errors[stated] = float(np.median(np.linalg.norm(result.similarity.apply(q) - true_p, axis=1)))
+    print(f"median error: unstated {errors[False]:.2f} m, stated {errors[True]:.2f} m")
+    assert errors[True] < 0.5 < 1.0 < errors[False]

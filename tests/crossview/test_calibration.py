@@ -12,6 +12,7 @@ from satsfm.crossview.calibration import (
     condition_of,
     fit_score_map,
     read_calibration,
+    right_spread_m,
     write_calibration,
 )
 from satsfm.errors import SatsfmError
@@ -44,12 +45,18 @@ def test_scores_that_do_not_rank_the_right_first_give_one_flat_probability():
     assert float(score_map.probability(-100.0)) == float(score_map.probability(100.0))
 
 
+def test_the_spread_is_the_right_hypotheses_error_per_axis():
+    """Right ones 1 m and 2 m off (rms sqrt(2.5) m, over sqrt(2) per axis), the wrong one not counted."""
+    assert right_spread_m(np.array([1.0, 2.0, 1.0, 2.0, 40.0])) == pytest.approx(np.sqrt(2.5 / 2))
+    assert right_spread_m(np.array([6.0, 40.0])) == 0.0
+
+
 def test_a_calibration_file_round_trips_and_a_foreign_one_is_refused(tmp_path):
-    maps = {condition: {name: fit_score_map(*_labelled(300, 2 * k + seed)) for seed, name in enumerate(("classical",
-            "learned"))} for k, condition in enumerate((OWN_GRAVITY, SFM_GRAVITY))}  # fmt: skip
+    maps = {condition: {name: fit_score_map(*_labelled(300, 2 * k + seed), spread_m=0.5 + seed) for seed, name in
+            enumerate(("classical", "learned"))} for k, condition in enumerate((OWN_GRAVITY, SFM_GRAVITY))}  # fmt: skip
     calibration = Calibration(maps, {"classical": {"top_k": 5}, "learned": {"top_k": 5}}, ("campus-120",))
     back = read_calibration(write_calibration(tmp_path / "cal" / "calibration.json", calibration).parent)
-    assert back == calibration
+    assert back == calibration and back.score_map("learned", SFM_GRAVITY).spread_m == 1.5
     for condition in (OWN_GRAVITY, SFM_GRAVITY):
         expected = float(maps[condition]["learned"].probability(0.5))
         assert back.probability("learned", 0.5, condition) == pytest.approx(expected)

@@ -189,6 +189,12 @@ def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
     with (cal / "labels.csv").open() as f:
         labels = list(csv.DictReader(f))
     assert len(labels) == sum(m.hypotheses for maps in calibration.maps.values() for m in maps.values())
+    for condition, maps in calibration.maps.items():  # each map's spread: its right hypotheses' error per axis
+        for part, score_map in maps.items():
+            right = [float(r["distance_m"]) for r in labels if (r["condition"], r["part"]) == (condition, part)
+                     and float(r["distance_m"]) <= 5.0]  # fmt: skip
+            spread_m = math.sqrt(sum(d * d for d in right) / len(right) / 2) if right else 0.0
+            assert score_map.spread_m == pytest.approx(spread_m)
     assert {r["condition"] for r in labels} == {OWN_GRAVITY, SFM_GRAVITY}
     sfm, sfm_out = walk_run
     shutil.copytree(sfm_out / "sfm", tmp_path / "run" / "sfm")  # the crossview command takes its gravity
@@ -207,6 +213,7 @@ def test_the_ensemble_pools_both_backends_by_their_calibrated_probability(
         condition = SFM_GRAVITY if stem in registered else OWN_GRAVITY
         for h in image.hypotheses:
             assert h.probability == pytest.approx(calibration.probability(h.backend, h.score, condition))
+            assert h.sigma_m == calibration.score_map(h.backend, condition).spread_m
     capsys.readouterr()
     assert main([*run, "--score-calibration", str(cal), *models[:-1], "3"]) == 2
     assert "fitted with other settings of the classical backend" in capsys.readouterr().err

@@ -16,8 +16,8 @@ turning clockwise by ``phi`` (so headings are ``alpha + phi``). Steps (PIPELINE 
    candidate whose cell gathers the most images (``sum_i max_k w_ik exp(-|t_ik - cell|^2 / 2 sigma^2)``),
    and ``O`` the mode of a finer KDE there (half-bandwidth cells, then mean shift on the votes); each
    image's hypothesis nearest ``O`` within ``delta`` is its inlier;
-4. refine: least-squares 2-D similarity on the inliers, inliers re-chosen by their residual to it,
-   a few times;
+4. refine: weighted least-squares 2-D similarity on the inliers (each by its weight over its variance,
+   below), inliers re-chosen by their residual to it, a few times;
 5. confidence: ``sum_i max_k w_ik exp(-|t_ik - O|^2 / 2 sigma^2) / N`` after the refinement, about the
    fraction of images with a hypothesis at the consensus; below ``min_confidence`` (or fewer than
    ``min_inliers`` inliers) the submodel is unreliable.
@@ -32,8 +32,10 @@ clockwise from north), each pair weighted by how well its baseline fixes the dir
 weight the number of images they come from; they agree with every rotation, and a scale vote of a pair
 with one of them counts only when the pair's direction agrees with the rotation too. A hypothesis with a
 stated 1-sigma uncertainty ``u`` (``sigma_m``; 0: none stated, a cross-view hypothesis) has a kernel of
-``r = sqrt(sigma^2 + u^2)`` in steps 3 and 5 (its weight in the KDE's density and the least-squares fit
-scaled by ``sigma^2 / r^2``) and is within reach of a threshold ``d`` at ``max(d, sigma_reach * u)``.
+``r = sqrt(sigma^2 + u^2)`` in steps 3 and 5 (its weight in the KDE's density scaled by ``sigma^2 / r^2``),
+its weight in step 4's least squares is scaled by ``sigma^2 / u^2`` (by its inverse variance, a hypothesis
+stating none counted at ``u = sigma``: the ensemble's more precise backend counts more), and it is within
+reach of a threshold ``d`` at ``max(d, sigma_reach * u)``.
 
 numpy and scipy.ndimage; every random choice takes the config's seed; a result that cannot be estimated
 says why.
@@ -362,7 +364,8 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
     bw = conf.origin_bandwidth_m
     kernel_m = np.sqrt(bw**2 + hyps.sigma**2)  # (N, K) each hypothesis' kernel
     rank_w = np.where(valid, hyps.prior_weight(conf.rank_weight_decay), 0.0)
-    weights = rank_w * (bw / kernel_m) ** 2  # in the densities and the least squares
+    weights = rank_w * (bw / kernel_m) ** 2  # in the densities
+    fit_weights = rank_w * (bw / np.where(hyps.sigma > 0, hyps.sigma, bw)) ** 2  # in the least squares
     reach = hyps.reach_m(conf.inlier_delta_m, conf)
     images_with_votes = int(valid.any(axis=1).sum())
     if images_with_votes < conf.min_inliers:
@@ -410,7 +413,7 @@ def consensus(xy_level: np.ndarray, yaw_level_deg: np.ndarray, hyps: Hypotheses,
         if len(idx) < conf.min_inliers:
             break
         pick = (idx, chosen[idx])
-        sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], weights[pick], kernel_m[pick], conf)
+        sim = _refit(q[idx], p[pick], h[pick] - alpha[idx], fit_weights[pick], kernel_m[pick], conf)
         chosen = nearest_within(hypothesis_residuals_m(sim, q, alpha, hyps, 3 * conf.rotation_bandwidth_deg), reach)
 
     # 5. confidence at the refined consensus

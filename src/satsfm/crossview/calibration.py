@@ -12,9 +12,13 @@ A backend's scores mean more where SfM gave the image its gravity and ground tha
 matched by itself (its vanishing points or its own pitch search, and no SfM ground): a calibration holds
 one map per backend for each of these ``CONDITIONS``, and a hypothesis takes its query's.
 
+A map also holds how far its backend's right hypotheses lie from their cameras (``ScoreMap.spread_m``):
+the ensemble hands it on as each hypothesis' stated uncertainty, so that the consensus fits a similarity
+closer to the more precise backend's hypotheses (``consensus.kde``).
+
 The file, ``CAL/calibration.json``, holds per condition and backend the blocks' mean scores and
-probabilities, with the settings of the backends whose hypotheses it was fitted on (a calibration fitted
-on other settings does not hold for these).
+probabilities and the spread, with the settings of the backends whose hypotheses it was fitted on (a
+calibration fitted on other settings does not hold for these).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 from satsfm.errors import SatsfmError
 from satsfm.io.jsonfile import read_json_object, write_json
 
-CALIBRATION_VERSION = 2
+CALIBRATION_VERSION = 3
 WITHIN_M = 5.0
 """A hypothesis is right when it lies within this many metres of the camera (the WRIVA-CVGL 5 m)."""
 OWN_GRAVITY = "own-gravity"
@@ -55,15 +59,27 @@ class ScoreMap:
     """Labelled hypotheses it was fitted on ..."""
     right: int
     """... and how many of them were right."""
+    spread_m: float = 0.0
+    """The right hypotheses' 1-sigma horizontal error per axis, m: the root mean square of their distances
+    from their cameras over sqrt(2) (``right_spread_m``); 0: not measured."""
 
     def probability(self, score: float | np.ndarray) -> np.ndarray:
         """The calibrated probability of a score (array or scalar), linear between knots, flat beyond."""
         return np.interp(np.asarray(score, float), self.scores, self.probabilities)
 
 
-def fit_score_map(scores: np.ndarray, right: np.ndarray) -> ScoreMap:
+def right_spread_m(distance_m: np.ndarray) -> float:
+    """The 1-sigma horizontal error per axis (m) of the hypotheses that lie within ``WITHIN_M`` of their
+    cameras, given every hypothesis' distance ``(M,)`` (m): the root mean square of those distances over
+    sqrt(2); 0 when none is right."""
+    distance_m = np.asarray(distance_m, float)
+    right = distance_m[distance_m <= WITHIN_M]
+    return float(np.sqrt(np.mean(right**2) / 2)) if right.size else 0.0
+
+
+def fit_score_map(scores: np.ndarray, right: np.ndarray, spread_m: float = 0.0) -> ScoreMap:
     """The monotone map fitted on scores ``(M,)`` and whether each hypothesis was right ``(M,)`` (module
-    docstring); a one-line error without any labelled hypothesis."""
+    docstring), holding ``spread_m``; a one-line error without any labelled hypothesis."""
     scores, right = np.asarray(scores, float), np.asarray(right, bool)
     if scores.size == 0 or scores.shape != right.shape or not np.isfinite(scores).all():
         raise SatsfmError("score calibration needs one or more finite scores, each labelled right or wrong")
@@ -76,7 +92,7 @@ def fit_score_map(scores: np.ndarray, right: np.ndarray) -> ScoreMap:
             blocks[-1] = [a + b for a, b in zip(blocks[-1], last, strict=True)]
     knots = np.array([b[0] / b[2] for b in blocks])
     smoothed = np.maximum.accumulate(np.array([(b[1] + 1.0) / (b[2] + 2.0) for b in blocks]))
-    return ScoreMap(tuple(knots.tolist()), tuple(smoothed.tolist()), int(scores.size), int(right.sum()))
+    return ScoreMap(tuple(knots.tolist()), tuple(smoothed.tolist()), int(scores.size), int(right.sum()), spread_m)
 
 
 @dataclass(frozen=True)
@@ -91,17 +107,22 @@ class Calibration:
     """The sites it was fitted on."""
     within_m: float = WITHIN_M
 
-    def probability(self, backend: str, score: float, condition: str) -> float:
-        """The probability of ``backend``'s ``score`` in ``condition``; a one-line error without its map."""
+    def score_map(self, backend: str, condition: str) -> ScoreMap:
+        """``backend``'s map in ``condition``; a one-line error without it."""
         maps = self.maps.get(condition, {})
         if backend not in maps:
             raise SatsfmError(f"the score calibration has no {condition} map for backend {backend!r} (it has: "
                               f"{', '.join(maps) or 'none'})")  # fmt: skip
-        return float(maps[backend].probability(score))
+        return maps[backend]
+
+    def probability(self, backend: str, score: float, condition: str) -> float:
+        """The probability of ``backend``'s ``score`` in ``condition``; a one-line error without its map."""
+        return float(self.score_map(backend, condition).probability(score))
 
     def to_dict(self) -> dict:
         maps = {condition: {name: {"scores": list(m.scores), "probabilities": list(m.probabilities),
-                                   "hypotheses": m.hypotheses, "right": m.right} for name, m in by_name.items()}
+                                   "hypotheses": m.hypotheses, "right": m.right, "spread_m": m.spread_m}
+                       for name, m in by_name.items()}
                 for condition, by_name in self.maps.items()}  # fmt: skip
         return {"version": CALIBRATION_VERSION, "within_m": self.within_m, "sites": list(self.sites),
                 "settings": dict(self.settings), "maps": maps}  # fmt: skip
@@ -128,6 +149,7 @@ def read_calibration(path: str | Path) -> Calibration:
     if data.get("version") != CALIBRATION_VERSION or not isinstance(data.get("maps"), dict):
         raise SatsfmError(f"{path}: not a satsfm score calibration of version {CALIBRATION_VERSION} (satsfm calibrate "
                           "fits one)")  # fmt: skip
-    maps = {condition: {name: ScoreMap(tuple(m["scores"]), tuple(m["probabilities"]), m["hypotheses"], m["right"])
+    maps = {condition: {name: ScoreMap(tuple(m["scores"]), tuple(m["probabilities"]), m["hypotheses"], m["right"],
+                                       m["spread_m"])
                         for name, m in by_name.items()} for condition, by_name in data["maps"].items()}  # fmt: skip
     return Calibration(maps, data["settings"], tuple(data["sites"]), data["within_m"])

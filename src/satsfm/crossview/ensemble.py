@@ -5,11 +5,12 @@ Each part runs with its own section's settings (``CrossviewConfig.classical``, `
 ``top_k`` hypotheses; each hypothesis' score goes through that part's map of the score calibration
 (``satsfm.crossview.calibration``, fitted by ``satsfm calibrate`` on posed sites with the same settings) for
 the image's condition (matched with its SfM submodel's gravity or by itself) to its chance of lying within
-5 m of the camera. An image's pooled hypotheses (up to ``2 top_k``) are ranked by that probability, keep
-the part that made them as their ``backend``, and the consensus weighs them by it
-(``consensus.kde.Hypotheses.prior_weight``). The image's pitch is that of its best hypothesis' part, its
-confidence that hypothesis' probability, its status both parts'. A part's fallback (an image it could not
-localise) is dropped; the image is a fallback when both parts give one.
+5 m of the camera, and states that map's spread (how far the part's right hypotheses lie from their cameras)
+as its uncertainty ``sigma_m``. An image's pooled hypotheses (up to ``2 top_k``) are ranked by that
+probability, keep the part that made them as their ``backend``, and the consensus weighs them by it
+(``consensus.kde.Hypotheses.prior_weight``) and by their stated uncertainty. The image's pitch is that of
+its best hypothesis' part, its confidence that hypothesis' probability, its status both parts'. A part's
+fallback (an image it could not localise) is dropped; the image is a fallback when both parts give one.
 """
 
 from __future__ import annotations
@@ -104,13 +105,13 @@ class EnsembleBackend:
     def pooled(self, parts: Mapping[str, ImageHypotheses], condition: str) -> ImageHypotheses:
         """One image's parts' hypotheses on one scale (module docstring), by the maps of its ``condition``
         (``calibration.CONDITIONS``)."""
-        ranked = sorted(((self.calibration.probability(name, h.score, condition), name, h)
-                         for name, im in parts.items()
+        maps = {name: self.calibration.score_map(name, condition) for name in parts}
+        ranked = sorted(((float(maps[name].probability(h.score)), name, h) for name, im in parts.items()
                          for h in im.hypotheses if h.backend != FALLBACK_BACKEND), key=lambda t: -t[0])  # fmt: skip
         status = "; ".join(f"{name}: {im.status}" for name, im in parts.items())
         if not ranked:  # every part's fallback: the first's stands in
             first = next(iter(parts.values()))
             return ImageHypotheses(first.stem, first.hypotheses[:1], 0.0, f"fallback: {status}", 0.0)
         probability, name, _ = ranked[0]
-        hyps = tuple(replace(h, probability=p) for p, _, h in ranked)
+        hyps = tuple(replace(h, probability=p, sigma_m=maps[part].spread_m) for p, part, h in ranked)
         return ImageHypotheses(parts[name].stem, hyps, parts[name].pitch_deg, status, probability)

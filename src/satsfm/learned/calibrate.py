@@ -8,8 +8,8 @@ with the settings given twice, as a run has it match its images: each image by i
 (``OUT/sites/<site>/<part>/with-sfm/crossview/``); a rerun reuses the finished stages and images. Each
 hypothesis is labelled right when it lies within ``WITHIN_M`` of the camera's reference position, and each
 part's scores in each condition (``calibration.CONDITIONS``: the second run's images that kept their SfM
-gravity are the ``sfm-gravity`` ones) are mapped to the share of right ones
-(``satsfm.crossview.calibration``). Writes ``OUT/config.toml`` (the settings), ``OUT/calibration.json``
+gravity are the ``sfm-gravity`` ones) are mapped to the share of right ones, its right ones' distances to
+their spread (``satsfm.crossview.calibration``). Writes ``OUT/config.toml`` (the settings), ``OUT/calibration.json``
 (the maps, the parts' settings, the sites) and ``OUT/labels.csv`` (condition, part, site, image, rank,
 score, distance to the camera in metres). Use sites the models were not trained on: a model's scores on
 its own training images are higher than on a new site's, and the calibration would trust them too much.
@@ -34,6 +34,7 @@ from satsfm.crossview.calibration import (
     WITHIN_M,
     Calibration,
     fit_score_map,
+    right_spread_m,
     write_calibration,
 )
 from satsfm.crossview.config import ENSEMBLE_PARTS, CrossviewConfig, EnsembleConfig
@@ -97,12 +98,12 @@ def calibrate(sites: Sequence[str | Path], out: str | Path, conf: CrossviewConfi
             if not labelled:
                 why = " (SfM registered none of their images)" if condition == SFM_GRAVITY else ""
                 raise SatsfmError(f"satsfm calibrate: no {condition} hypothesis of the {part} backend here{why}")
-            scores, right = np.array([r[5] for r in labelled]), np.array([r[6] <= WITHIN_M for r in labelled])
-            score_map = fit_score_map(scores, right)
+            scores, distances_m = np.array([r[5] for r in labelled]), np.array([r[6] for r in labelled])
+            score_map = fit_score_map(scores, distances_m <= WITHIN_M, right_spread_m(distances_m))
             maps[condition][part] = score_map
-            log.info("calibrate: %s, %s: %d hypotheses, %d within %.0f m, %d knots, P %.3f .. %.3f", part, condition,
-                     score_map.hypotheses, score_map.right, WITHIN_M, len(score_map.scores),
-                     score_map.probabilities[0], score_map.probabilities[-1])  # fmt: skip
+            log.info("calibrate: %s, %s: %d hypotheses, %d within %.0f m (spread %.2f m), %d knots, P %.3f .. %.3f",
+                     part, condition, score_map.hypotheses, score_map.right, WITHIN_M, score_map.spread_m,
+                     len(score_map.scores), score_map.probabilities[0], score_map.probabilities[-1])  # fmt: skip
     with (out / "labels.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(LABEL_COLUMNS)
