@@ -8,11 +8,12 @@ with the settings given twice, as a run has it match its images: each image by i
 (``OUT/sites/<site>/<part>/with-sfm/crossview/``); a rerun reuses the finished stages and images. Each
 hypothesis is labelled right when it lies within ``WITHIN_M`` of the camera's reference position, and each
 part's scores in each condition (``calibration.CONDITIONS``: the second run's images that kept their SfM
-gravity are the ``sfm-gravity`` ones) are mapped to the share of right ones, its right ones' distances to
-their spread (``satsfm.crossview.calibration``). Writes ``OUT/config.toml`` (the settings), ``OUT/calibration.json``
-(the maps, the parts' settings, the sites) and ``OUT/labels.csv`` (condition, part, site, image, rank,
-score, distance to the camera in metres). Use sites the models were not trained on: a model's scores on
-its own training images are higher than on a new site's, and the calibration would trust them too much.
+gravity are the ``sfm-gravity`` ones) are mapped to the share of right ones, and the right ones' distances
+to a spread (``satsfm.crossview.calibration``). Writes ``OUT/config.toml`` (the settings),
+``OUT/calibration.json`` (the maps, the parts' settings, the sites) and ``OUT/labels.csv`` (condition, part,
+site, image, rank, score, distance to the camera in metres). Use sites the models were not trained on: a
+model's scores on its own training images are higher than on a new site's, and the calibration would trust
+them too much.
 """
 
 from __future__ import annotations
