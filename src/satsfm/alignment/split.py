@@ -140,12 +140,6 @@ class Covisibility:
         return len(mine & rest) / len(mine) if mine else 1.0
 
 
-def _agreeing(sim: Similarity, q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf: AlignConfig) -> np.ndarray:
-    """(N, K) the hypotheses within the outlier reach (``Hypotheses.reach_m`` of ``outlier_threshold_m``) of
-    where ``sim`` puts the images (levelled centres ``q``, yaws ``yaw_deg``), with a heading that agrees."""
-    return agreeing_hypotheses(sim, q, yaw_deg, hyps, conf.outlier_threshold_m, conf.consensus)
-
-
 def _top1_against(hyps: Hypotheses, within: np.ndarray) -> np.ndarray:
     """(N,) the images whose headed top-1 is not ``within`` reach ((N, K))."""
     valid = np.isfinite(hyps.east_north_m).all(axis=-1)
@@ -184,7 +178,7 @@ def align_with_splits(q: np.ndarray, yaw_deg: np.ndarray, hyps: Hypotheses, conf
                             np.ones(len(q), bool))]  # fmt: skip
     sim = result.similarity
     assert sim is not None  # a reliable consensus has one
-    within = _agreeing(sim, q, yaw_deg, hyps, conf)
+    within = agreeing_hypotheses(sim, q, yaw_deg, hyps, conf.outlier_threshold_m, conf.consensus)
     outlier = ~np.asarray(within.any(axis=1))
     if conf.outlier_by_fix:
         outlier |= _against_fix_and_top1(hyps, within)
@@ -240,7 +234,8 @@ def reassign_by_support(parts: list[AlignedPart], q: np.ndarray, yaw_deg: np.nda
     if len(own) < 2:
         return parts
     weight = np.nan_to_num(hyps.prior_weight(conf.consensus.rank_weight_decay))
-    support = np.stack([(_agreeing(sim, q, yaw_deg, hyps, conf) * weight).sum(axis=1) for _, sim in own])  # (own, N)
+    support = np.stack([(agreeing_hypotheses(sim, q, yaw_deg, hyps, conf.outlier_threshold_m, conf.consensus)
+                         * weight).sum(axis=1) for _, sim in own])  # fmt: skip  # (own parts, N)
     own_index = np.array([k for k, _ in own])
     target = np.full(len(q), -1)  # the part (index into parts) each image moves to, -1: stays
     for part in parts:
